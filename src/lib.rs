@@ -4,4 +4,6 @@
 //! checkpoint → model → navigation. `rng` and `preprocess` are shared leaves.
 
 pub mod model;
+pub mod preprocess;
 pub mod rng;
+pub mod train;

@@ -1,0 +1,191 @@
+//! The VISTA transformer decoder: pre-norm self-attention over image, history and readout
+//! tokens, with a learnable temporal embedding per frame and 2D RoPE on the image tokens.
+
+use burn::module::Module;
+use burn::nn::{Dropout, DropoutConfig, Embedding, EmbeddingConfig, LayerNorm, LayerNormConfig, Linear, LinearConfig};
+use burn::tensor::activation::gelu;
+use burn::tensor::{Device, Tensor, TensorData};
+
+use super::dinov3::{attention_core, merge_heads, split_heads};
+
+#[derive(Module, Debug)]
+pub struct SelfAttention {
+    pub q_proj: Linear,
+    pub k_proj: Linear,
+    pub v_proj: Linear,
+    pub o_proj: Linear,
+    pub num_heads: usize,
+}
+
+#[derive(Module, Debug)]
+pub struct FeedForward {
+    pub fc1: Linear,
+    pub fc2: Linear,
+}
+
+#[derive(Module, Debug)]
+pub struct DecoderLayer {
+    pub norm1: LayerNorm,
+    pub attention: SelfAttention,
+    pub norm2: LayerNorm,
+    pub mlp: FeedForward,
+    pub dropout: Dropout,
+}
+
+#[derive(Module, Debug)]
+pub struct Decoder {
+    /// Row i is added to every token of frame i (observations oldest first, goal last) and to
+    /// history token i (the displacement leaving frame i).
+    pub temporal_embedding: Embedding,
+    pub layers: Vec<DecoderLayer>,
+    rope_base: f64,
+}
+
+/// CroCo-style 2D RoPE tables for the image tokens: `[n, head_dim]` cos and sin, where the
+/// first half of each head's dims is rotated by the token's grid row and the second half by
+/// its column; within a half of size Dh, inv_freq_i = base^(−2i/Dh) and the (freqs, freqs)
+/// tiling pairs dim i with i + Dh/2 (split-halves rotate_half).
+pub fn rope2d_tables(positions: &[(usize, usize)], head_dim: usize, base: f64) -> (Vec<f32>, Vec<f32>) {
+    let dh = head_dim / 2;
+    let inv: Vec<f64> = (0..dh / 2)
+        .map(|i| 1.0 / base.powf((2 * i) as f64 / dh as f64))
+        .collect();
+    let mut cos = Vec::with_capacity(positions.len() * head_dim);
+    let mut sin = Vec::with_capacity(positions.len() * head_dim);
+    for &(r, c) in positions {
+        for pos in [r, c] {
+            for _ in 0..2 {
+                for f in &inv {
+                    let a = pos as f64 * f;
+                    cos.push(a.cos() as f32);
+                    sin.push(a.sin() as f32);
+                }
+            }
+        }
+    }
+    (cos, sin)
+}
+
+/// Rotation applied to the first `n_img` tokens of `[B, H, N, Dh]` queries or keys.
+pub struct ImageRope {
+    cos: Tensor<4>,
+    sin: Tensor<4>,
+    n_img: usize,
+}
+
+impl ImageRope {
+    /// `positions`: (row, col) of each image token, in sequence order.
+    pub fn new(positions: &[(usize, usize)], head_dim: usize, base: f64, device: &Device) -> Self {
+        let n = positions.len();
+        let (cos, sin) = rope2d_tables(positions, head_dim, base);
+        let t = |v: Vec<f32>| {
+            Tensor::<2>::from_data(TensorData::new(v, [n, head_dim]), device).reshape([1, 1, n, head_dim])
+        };
+        Self {
+            cos: t(cos),
+            sin: t(sin),
+            n_img: n,
+        }
+    }
+
+    /// rotate_half within each of the two halves: `[y1, y2, x1, x2]` → `[−y2, y1, −x2, x1]`.
+    fn rotate(x: Tensor<4>) -> Tensor<4> {
+        let [b, h, n, d] = x.dims();
+        let q = d / 4;
+        let x = x.reshape([b, h, n, 2, 2, q]);
+        let first = x.clone().slice([0..b, 0..h, 0..n, 0..2, 0..1, 0..q]);
+        let second = x.slice([0..b, 0..h, 0..n, 0..2, 1..2, 0..q]);
+        Tensor::cat(vec![second.neg(), first], 4).reshape([b, h, n, d])
+    }
+
+    pub fn apply(&self, x: Tensor<4>) -> Tensor<4> {
+        let [b, h, n, d] = x.dims();
+        let img = x.clone().slice([0..b, 0..h, 0..self.n_img, 0..d]);
+        let rest = x.slice([0..b, 0..h, self.n_img..n, 0..d]);
+        let img = img.clone() * self.cos.clone() + Self::rotate(img) * self.sin.clone();
+        Tensor::cat(vec![img, rest], 2)
+    }
+}
+
+impl SelfAttention {
+    pub fn forward(&self, x: Tensor<3>, rope: &ImageRope) -> Tensor<3> {
+        let h = self.num_heads;
+        let q = rope.apply(split_heads(self.q_proj.forward(x.clone()), h));
+        let k = rope.apply(split_heads(self.k_proj.forward(x.clone()), h));
+        let v = split_heads(self.v_proj.forward(x), h);
+        self.o_proj.forward(merge_heads(attention_core(q, k, v)))
+    }
+
+    /// Attention probabilities `[B, H, N, N]` (for tests and inspection).
+    pub fn scores(&self, x: Tensor<3>, rope: &ImageRope) -> Tensor<4> {
+        let h = self.num_heads;
+        let q = rope.apply(split_heads(self.q_proj.forward(x.clone()), h));
+        let k = rope.apply(split_heads(self.k_proj.forward(x), h));
+        let dh = q.dims()[3];
+        q.matmul(k.swap_dims(2, 3)) * (dh as f64).powf(-0.5)
+    }
+}
+
+impl DecoderLayer {
+    pub fn forward(&self, x: Tensor<3>, rope: &ImageRope) -> Tensor<3> {
+        let a = self.attention.forward(self.norm1.forward(x.clone()), rope);
+        let x = x + self.dropout.forward(a);
+        let m = self.mlp.fc2.forward(gelu(self.mlp.fc1.forward(self.norm2.forward(x.clone()))));
+        x + self.dropout.forward(m)
+    }
+}
+
+impl Decoder {
+    pub fn new(
+        frames: usize,
+        d: usize,
+        heads: usize,
+        layers: usize,
+        ff_mult: usize,
+        dropout: f64,
+        rope_base: f64,
+        device: &Device,
+    ) -> Self {
+        let layers = (0..layers)
+            .map(|_| DecoderLayer {
+                norm1: LayerNormConfig::new(d).init(device),
+                attention: SelfAttention {
+                    q_proj: LinearConfig::new(d, d).init(device),
+                    k_proj: LinearConfig::new(d, d).init(device),
+                    v_proj: LinearConfig::new(d, d).init(device),
+                    o_proj: LinearConfig::new(d, d).init(device),
+                    num_heads: heads,
+                },
+                norm2: LayerNormConfig::new(d).init(device),
+                mlp: FeedForward {
+                    fc1: LinearConfig::new(d, ff_mult * d).init(device),
+                    fc2: LinearConfig::new(ff_mult * d, d).init(device),
+                },
+                dropout: DropoutConfig::new(dropout).init(),
+            })
+            .collect();
+        Self {
+            temporal_embedding: EmbeddingConfig::new(frames, d).init(device),
+            layers,
+            rope_base,
+        }
+    }
+
+    pub fn num_heads(&self) -> usize {
+        self.layers.first().map(|l| l.attention.num_heads).unwrap_or(1)
+    }
+
+    /// The image tokens' RoPE for `frames` images of a `grid` of tokens each.
+    pub fn image_rope(&self, frames: usize, grid: (usize, usize), d: usize, device: &Device) -> ImageRope {
+        let positions: Vec<(usize, usize)> = (0..frames)
+            .flat_map(|_| (0..grid.0).flat_map(move |r| (0..grid.1).map(move |c| (r, c))))
+            .collect();
+        ImageRope::new(&positions, d / self.num_heads(), self.rope_base, device)
+    }
+
+    /// Runs all layers over `tokens` `[B, N, d]` whose first tokens are the image tokens the
+    /// `rope` was built for. No final norm (as the paper's decoder).
+    pub fn forward(&self, tokens: Tensor<3>, rope: &ImageRope) -> Tensor<3> {
+        self.layers.iter().fold(tokens, |x, l| l.forward(x, rope))
+    }
+}

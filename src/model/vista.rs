@@ -1,0 +1,251 @@
+//! VISTA: DINOv3 encoder + projector over k observation frames and the goal, action-history
+//! tokens, a transformer decoder, and distance / action readouts (paper §3–4).
+
+use burn::module::Module;
+use burn::nn::{Embedding, EmbeddingConfig, Linear, LinearConfig};
+use burn::tensor::activation::relu;
+use burn::tensor::{Device, Tensor};
+use serde::{Deserialize, Serialize};
+
+use super::action_history::ActionHistory;
+use super::decoder::Decoder;
+use super::dinov3::{Dinov3, Dinov3Config};
+use super::projector::Projector;
+
+/// Every size of the model. Defaults are the paper's "Model configuration" table.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct VistaConfig {
+    pub encoder: Dinov3Config,
+    /// (height, width) of every input image; multiples of 2·patch size.
+    pub image_size: [usize; 2],
+    pub d_model: usize,
+    pub num_heads: usize,
+    pub num_layers: usize,
+    pub ff_mult: usize,
+    pub dropout: f64,
+    pub action_hidden: usize,
+    pub head_hidden: usize,
+    /// k: observation frames (oldest first); k − 1 history tokens.
+    pub context: usize,
+    /// ℓ: predicted waypoints.
+    pub horizon: usize,
+    /// false = "VISTA w/o AH": no history tokens at all.
+    pub use_action_history: bool,
+    /// Waypoints carry (cos, sin) of the heading besides (x, y).
+    pub learn_angle: bool,
+    pub decoder_rope_base: f64,
+}
+
+impl Default for VistaConfig {
+    fn default() -> Self {
+        Self {
+            encoder: Dinov3Config::default(),
+            image_size: [192, 192],
+            d_model: 512,
+            num_heads: 8,
+            num_layers: 6,
+            ff_mult: 4,
+            dropout: 0.0,
+            action_hidden: 256,
+            head_hidden: 256,
+            context: 5,
+            horizon: 5,
+            use_action_history: true,
+            learn_angle: true,
+            decoder_rope_base: 100.0,
+        }
+    }
+}
+
+impl VistaConfig {
+    /// Values per waypoint: 4 with the heading, 2 without.
+    pub fn action_dim(&self) -> usize {
+        if self.learn_angle {
+            4
+        } else {
+            2
+        }
+    }
+
+    /// Image tokens per frame after the projector.
+    pub fn token_grid(&self) -> (usize, usize) {
+        let p = self.encoder.patch_size;
+        (self.image_size[0] / p / 2, self.image_size[1] / p / 2)
+    }
+
+    pub fn validate(&self) -> Result<(), String> {
+        let p = 2 * self.encoder.patch_size;
+        if self.image_size[0] % p != 0 || self.image_size[1] % p != 0 {
+            return Err(format!(
+                "image_size {:?} must be multiples of {p} (2 × patch size, for pixel unshuffle)",
+                self.image_size
+            ));
+        }
+        if self.d_model % self.num_heads != 0 || (self.d_model / self.num_heads) % 4 != 0 {
+            return Err(format!(
+                "d_model {} / num_heads {} must give a head dim divisible by 4 (2D RoPE)",
+                self.d_model, self.num_heads
+            ));
+        }
+        if self.context < 1 || self.horizon < 1 {
+            return Err("context and horizon must be ≥ 1".into());
+        }
+        Ok(())
+    }
+
+    pub fn init(&self, device: &Device) -> Vista {
+        self.validate().expect("valid VistaConfig");
+        let d = self.d_model;
+        let head = |out: usize| Head {
+            fc1: LinearConfig::new(d, self.head_hidden).init(device),
+            fc2: LinearConfig::new(self.head_hidden, out).init(device),
+        };
+        Vista {
+            encoder: self.encoder.init(device),
+            projector: Projector::new(self.encoder.hidden_size, d, device),
+            action_history: self
+                .use_action_history
+                .then(|| ActionHistory::new(4, self.action_hidden, d, device)),
+            decoder: Decoder::new(
+                self.context + 1,
+                d,
+                self.num_heads,
+                self.num_layers,
+                self.ff_mult,
+                self.dropout,
+                self.decoder_rope_base,
+                device,
+            ),
+            readout: EmbeddingConfig::new(2, d).init(device),
+            distance_head: head(1),
+            action_head: head(self.horizon * self.action_dim()),
+            context: self.context,
+            horizon: self.horizon,
+            action_dim: self.action_dim(),
+        }
+    }
+}
+
+/// MLP [hidden] (ReLU) → out.
+#[derive(Module, Debug)]
+pub struct Head {
+    pub fc1: Linear,
+    pub fc2: Linear,
+}
+
+impl Head {
+    fn forward(&self, x: Tensor<2>) -> Tensor<2> {
+        self.fc2.forward(relu(self.fc1.forward(x)))
+    }
+}
+
+#[derive(Module, Debug)]
+pub struct Vista {
+    pub encoder: Dinov3,
+    pub projector: Projector,
+    pub action_history: Option<ActionHistory>,
+    pub decoder: Decoder,
+    /// Row 0: the distance readout token; row 1: the action readout token.
+    pub readout: Embedding,
+    pub distance_head: Head,
+    pub action_head: Head,
+    context: usize,
+    horizon: usize,
+    action_dim: usize,
+}
+
+/// Encoded frames: `[N, T, d]` tokens on a `grid`, the unit the navigation cache stores.
+#[derive(Debug, Clone)]
+pub struct FrameTokens {
+    pub tokens: Tensor<3>,
+    pub grid: (usize, usize),
+}
+
+#[derive(Debug, Clone)]
+pub struct VistaOutput {
+    /// Normalized metric distance to the goal `[B]`.
+    pub distance: Tensor<1>,
+    /// `[B, ℓ, 4]` (x/φ, y/φ cumulative, unit (cos, sin)) or `[B, ℓ, 2]` without angles.
+    pub action: Tensor<3>,
+}
+
+impl Vista {
+    /// Encoder + projector for a batch of images `[N, 3, H, W]`; `coord_scale` is the encoder's
+    /// train-time RoPE augmentation (1.0 in eval).
+    pub fn encode_frames(&self, images: Tensor<4>, coord_scale: f64) -> FrameTokens {
+        let enc = self.encoder.forward_with(images, coord_scale, None);
+        let grid = (enc.grid.0 / 2, enc.grid.1 / 2);
+        let tokens = self.projector.forward(enc.patch_tokens(), enc.grid);
+        FrameTokens { tokens, grid }
+    }
+
+    /// The full model on `[B, k, 3, H, W]` observations (oldest first), `[B, 3, H, W]` goals and
+    /// `[B, k−1, 4]` history (ignored without the history MLP).
+    pub fn forward(
+        &self,
+        obs: Tensor<5>,
+        goal: Tensor<4>,
+        history: Option<Tensor<3>>,
+        coord_scale: f64,
+    ) -> VistaOutput {
+        let [b, k, c, h, w] = obs.dims();
+        assert_eq!(k, self.context, "expected {} observation frames, got {k}", self.context);
+        let images = Tensor::cat(vec![obs, goal.unsqueeze_dim(1)], 1).reshape([b * (k + 1), c, h, w]);
+        let frames = self.encode_frames(images, coord_scale);
+        let [_, t, d] = frames.tokens.dims();
+        let tokens = frames.tokens.reshape([b, k + 1, t, d]);
+        self.decode(tokens, frames.grid, history)
+    }
+
+    /// The decoder and heads over already encoded frames `[B, k + 1, T, d]` (goal last).
+    pub fn decode(&self, frames: Tensor<4>, grid: (usize, usize), history: Option<Tensor<3>>) -> VistaOutput {
+        let [b, f, t, d] = frames.dims();
+        let device = frames.device();
+        let temporal = self.decoder.temporal_embedding.weight.val(); // [k + 1, d]
+        let img = (frames + temporal.clone().reshape([1, f, 1, d])).reshape([b, f * t, d]);
+        let mut seq = vec![img];
+        if let (Some(mlp), Some(hist)) = (&self.action_history, history) {
+            let [_, nh, _] = hist.dims();
+            assert_eq!(nh, self.context - 1, "expected {} history steps, got {nh}", self.context - 1);
+            let tok = mlp.forward(hist) + temporal.slice([0..nh, 0..d]).unsqueeze::<3>();
+            seq.push(tok);
+        }
+        seq.push(self.readout.weight.val().unsqueeze::<3>().expand([b, 2, d]));
+        let x = Tensor::cat(seq, 1);
+        let n = x.dims()[1];
+        let rope = self.decoder.image_rope(f, grid, d, &device);
+        let out = self.decoder.forward(x, &rope);
+        let dist_tok = out.clone().slice([0..b, n - 2..n - 1, 0..d]).reshape([b, d]);
+        let act_tok = out.slice([0..b, n - 1..n, 0..d]).reshape([b, d]);
+        let distance = self.distance_head.forward(dist_tok).reshape([b]);
+        let raw = self
+            .action_head
+            .forward(act_tok)
+            .reshape([b, self.horizon, self.action_dim]);
+        VistaOutput {
+            distance,
+            action: self.finish_action(raw),
+        }
+    }
+
+    /// xy deltas → cumulative positions; (cos, sin) → unit vectors (x / max(‖x‖, 1e-12)).
+    fn finish_action(&self, raw: Tensor<3>) -> Tensor<3> {
+        let [b, l, a] = raw.dims();
+        let xy = raw.clone().slice([0..b, 0..l, 0..2]).cumsum(1);
+        if a == 2 {
+            return xy;
+        }
+        let ang = raw.slice([0..b, 0..l, 2..4]);
+        let norm = ang.clone().square().sum_dim(2).sqrt().clamp_min(1e-12);
+        Tensor::cat(vec![xy, ang / norm], 2)
+    }
+
+    pub fn context(&self) -> usize {
+        self.context
+    }
+
+    pub fn horizon(&self) -> usize {
+        self.horizon
+    }
+}

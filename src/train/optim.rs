@@ -1,0 +1,253 @@
+//! AdamW with PyTorch's semantics, per-group learning rates, and global-norm gradient clipping
+//! like `torch.nn.utils.clip_grad_norm_` (Burn's built-in clipping is per parameter).
+//!
+//! The moments are keyed by parameter *name* (the PyTorch key), not by Burn's `ParamId`, so
+//! the optimizer state can be written to safetensors beside the weights and resumed in a new
+//! process.
+
+use std::collections::BTreeMap;
+
+use burn::module::{Module, ModuleMapper, ModuleVisitor, Param};
+use burn::tensor::{Gradients, Tensor};
+use serde::{Deserialize, Serialize};
+
+use crate::model::weights::HostTensor;
+
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct AdamWConfig {
+    pub beta1: f64,
+    pub beta2: f64,
+    pub eps: f64,
+    pub weight_decay: f64,
+}
+
+impl Default for AdamWConfig {
+    /// PyTorch's `torch.optim.AdamW` defaults (Burn's differ: eps 1e-5, weight decay 1e-4).
+    fn default() -> Self {
+        Self {
+            beta1: 0.9,
+            beta2: 0.999,
+            eps: 1e-8,
+            weight_decay: 0.01,
+        }
+    }
+}
+
+/// Parameter names → learning rate for this step; `None` = not updated (frozen).
+pub trait LrFor {
+    fn lr_for(&self, name: &str) -> Option<f64>;
+}
+
+impl<F: Fn(&str) -> Option<f64>> LrFor for F {
+    fn lr_for(&self, name: &str) -> Option<f64> {
+        self(name)
+    }
+}
+
+/// Moments of one parameter, flattened.
+#[derive(Debug, Clone)]
+struct Moments {
+    m: Tensor<1>,
+    v: Tensor<1>,
+}
+
+#[derive(Debug, Clone)]
+pub struct AdamW {
+    pub config: AdamWConfig,
+    /// Completed optimizer steps (PyTorch's per-parameter `step`, shared here).
+    pub step: u64,
+    state: BTreeMap<String, Moments>,
+}
+
+/// Dotted module path of the parameter being visited (no layout translation: the optimizer
+/// state is in Burn's layout, keyed by the same dotted names as the weights).
+#[derive(Default)]
+struct Path(Vec<String>);
+
+impl Path {
+    fn name(&self) -> String {
+        self.0.join(".")
+    }
+}
+
+/// Gradients of all trainable parameters by name, on the inner (non-autodiff) backend.
+pub type GradMap = BTreeMap<String, Tensor<1>>;
+
+/// Extracts the gradients of `module`'s parameters (flattened), by dotted name.
+pub fn grads_by_name<M: Module>(module: &M, grads: &Gradients) -> GradMap {
+    struct V<'a> {
+        path: Path,
+        grads: &'a Gradients,
+        out: GradMap,
+    }
+    impl ModuleVisitor for V<'_> {
+        fn enter_module(&mut self, name: &str, _c: &str) {
+            self.path.0.push(name.into());
+        }
+        fn exit_module(&mut self, _n: &str, _c: &str) {
+            self.path.0.pop();
+        }
+        fn visit_float<const D: usize>(&mut self, param: &Param<Tensor<D>>) {
+            if let Some(g) = param.val().grad(self.grads) {
+                let n = g.shape().num_elements();
+                self.out.insert(self.path.name(), g.reshape([n]));
+            }
+        }
+    }
+    let mut v = V {
+        path: Path::default(),
+        grads,
+        out: GradMap::new(),
+    };
+    module.visit(&mut v);
+    v.out
+}
+
+/// Adds `more` into `acc` (gradient accumulation over micro-batches).
+pub fn accumulate(acc: &mut GradMap, more: GradMap) {
+    for (k, g) in more {
+        match acc.remove(&k) {
+            Some(a) => acc.insert(k, a + g),
+            None => acc.insert(k, g),
+        };
+    }
+}
+
+/// Scales every gradient (e.g. 1/micro-batches after accumulation).
+pub fn scale(grads: &mut GradMap, factor: f64) {
+    for g in grads.values_mut() {
+        *g = g.clone() * factor;
+    }
+}
+
+/// Global L2 norm over all gradients (one host sync).
+pub fn global_norm(grads: &GradMap) -> f64 {
+    let parts: Vec<Tensor<1>> = grads.values().map(|g| g.clone().square().sum()).collect();
+    if parts.is_empty() {
+        return 0.0;
+    }
+    let total = Tensor::cat(parts, 0).sum();
+    let v: f32 = total.into_scalar().to_f32();
+    (v as f64).sqrt()
+}
+
+/// `clip_grad_norm_`: if the global norm exceeds `max_norm`, scale all gradients by
+/// `max_norm / (norm + 1e-6)`. Returns the norm before clipping.
+pub fn clip_global_norm(grads: &mut GradMap, max_norm: f64) -> f64 {
+    let norm = global_norm(grads);
+    let coef = max_norm / (norm + 1e-6);
+    if coef < 1.0 {
+        scale(grads, coef);
+    }
+    norm
+}
+
+impl AdamW {
+    pub fn new(config: AdamWConfig) -> Self {
+        Self {
+            config,
+            step: 0,
+            state: BTreeMap::new(),
+        }
+    }
+
+    /// One update of every parameter that has a gradient and a learning rate.
+    pub fn step<M: Module>(&mut self, module: M, grads: &GradMap, lr: &dyn LrFor) -> M {
+        self.step += 1;
+        let t = self.step as i32;
+        let c = self.config;
+        let bc1 = 1.0 - c.beta1.powi(t);
+        let bc2 = 1.0 - c.beta2.powi(t);
+        struct Map<'a> {
+            path: Path,
+            grads: &'a GradMap,
+            lr: &'a dyn LrFor,
+            state: &'a mut BTreeMap<String, Moments>,
+            c: AdamWConfig,
+            bc1: f64,
+            bc2: f64,
+        }
+        impl ModuleMapper for Map<'_> {
+            fn enter_module(&mut self, name: &str, _c: &str) {
+                self.path.0.push(name.into());
+            }
+            fn exit_module(&mut self, _n: &str, _c: &str) {
+                self.path.0.pop();
+            }
+            fn map_float<const D: usize>(&mut self, param: Param<Tensor<D>>) -> Param<Tensor<D>> {
+                let name = self.path.name();
+                let (Some(g), Some(lr)) = (self.grads.get(&name), self.lr.lr_for(&name)) else {
+                    return param;
+                };
+                let c = self.c;
+                let (bc1, bc2) = (self.bc1, self.bc2);
+                let g = g.clone();
+                let mo = self.state.remove(&name).unwrap_or_else(|| Moments {
+                    m: g.zeros_like(),
+                    v: g.zeros_like(),
+                });
+                let m = mo.m * c.beta1 + g.clone() * (1.0 - c.beta1);
+                let v = mo.v * c.beta2 + g.square() * (1.0 - c.beta2);
+                let denom = (v.clone().sqrt() / bc2.sqrt()) + c.eps;
+                let update = (m.clone() / denom) * (lr / bc1);
+                self.state.insert(name, Moments { m, v });
+                param.map(|p| {
+                    let shape = p.shape();
+                    let grad = p.is_require_grad();
+                    let inner = p.inner();
+                    let n = shape.num_elements();
+                    let flat = inner.reshape([n]) * (1.0 - lr * c.weight_decay) - update;
+                    Tensor::from_inner(flat.reshape(shape)).set_require_grad(grad)
+                })
+            }
+        }
+        let mut mapper = Map {
+            path: Path::default(),
+            grads,
+            lr,
+            state: &mut self.state,
+            c,
+            bc1,
+            bc2,
+        };
+        module.map(&mut mapper)
+    }
+
+    /// The moments as host tensors (`<name>.exp_avg`, `<name>.exp_avg_sq`), for the resume state.
+    pub fn state_tensors(&self) -> BTreeMap<String, HostTensor> {
+        let mut out = BTreeMap::new();
+        for (k, mo) in &self.state {
+            out.insert(format!("{k}.exp_avg"), HostTensor::from_tensor(&mo.m));
+            out.insert(format!("{k}.exp_avg_sq"), HostTensor::from_tensor(&mo.v));
+        }
+        out
+    }
+
+    /// Restores the moments written by [`AdamW::state_tensors`].
+    pub fn load_state(
+        &mut self,
+        step: u64,
+        tensors: &BTreeMap<String, HostTensor>,
+        device: &burn::tensor::Device,
+    ) -> Result<(), String> {
+        self.step = step;
+        self.state.clear();
+        for (k, m) in tensors {
+            let Some(name) = k.strip_suffix(".exp_avg") else {
+                continue;
+            };
+            let v = tensors
+                .get(&format!("{name}.exp_avg_sq"))
+                .ok_or_else(|| format!("optimizer state: {name}.exp_avg_sq missing"))?;
+            self.state.insert(
+                name.to_string(),
+                Moments {
+                    m: m.to_tensor(device),
+                    v: v.to_tensor(device),
+                },
+            );
+        }
+        Ok(())
+    }
+}

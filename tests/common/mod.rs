@@ -1,0 +1,44 @@
+//! Helpers shared by the integration tests.
+#![allow(dead_code)]
+
+use std::collections::BTreeMap;
+use std::path::{Path, PathBuf};
+
+use burn::tensor::Device;
+use vista::model::weights::{read_safetensors, HostTensor};
+
+pub fn fixture(rel: &str) -> PathBuf {
+    Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/fixtures").join(rel)
+}
+
+pub fn load_fixture(rel: &str) -> BTreeMap<String, HostTensor> {
+    read_safetensors(&fixture(rel))
+        .unwrap_or_else(|e| panic!("fixture {rel}: {e}"))
+        .0
+}
+
+/// The CPU backends every numeric test runs on.
+pub fn cpu_devices() -> Vec<(&'static str, Device)> {
+    vec![("flex", Device::flex()), ("ndarray", Device::ndarray())]
+}
+
+pub fn max_abs_diff(a: &[f32], b: &[f32]) -> f32 {
+    assert_eq!(a.len(), b.len(), "length mismatch");
+    a.iter()
+        .zip(b)
+        .map(|(x, y)| (x - y).abs())
+        .fold(0.0, f32::max)
+}
+
+/// ‖a − b‖ / ‖b‖.
+pub fn rel_err(a: &[f32], b: &[f32]) -> f64 {
+    let num: f64 = a.iter().zip(b).map(|(x, y)| ((x - y) as f64).powi(2)).sum();
+    let den: f64 = b.iter().map(|y| (*y as f64).powi(2)).sum();
+    (num / den).sqrt()
+}
+
+pub fn assert_close(name: &str, got: &HostTensor, want: &HostTensor, atol: f32) {
+    assert_eq!(got.shape, want.shape, "{name}: shape");
+    let d = max_abs_diff(&got.data, &want.data);
+    assert!(d <= atol, "{name}: max abs diff {d:e} > {atol:e}");
+}
