@@ -3,6 +3,7 @@
 //! Data flows one way: files → samples → batches → model → loss → optimizer → checkpoint, and
 //! checkpoint → model → navigation. `rng` and `preprocess` are shared leaves.
 
+pub mod backend;
 pub mod model;
 pub mod preprocess;
 pub mod rng;

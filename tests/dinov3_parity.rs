@@ -63,15 +63,25 @@ fn full_vits16_shape_matches_transformers_with_seeded_weights() {
         assert_eq!(weights.len(), 211, "ViT-S/16 has 211 tensors");
         let count: usize = weights.values().map(|t| t.data.len()).sum();
         assert_eq!(count, 21_596_544, "ViT-S/16 parameter count");
-        for (tensor, values) in probe.as_object().unwrap() {
+        assert_eq!(probe["seed"], 20261213);
+        for (tensor, values) in probe["tensors"].as_object().unwrap() {
             let want: Vec<f32> = values
                 .as_array()
                 .unwrap()
                 .iter()
                 .map(|v| v.as_f64().unwrap() as f32)
                 .collect();
+            if tensor == "pixel_values" {
+                continue;
+            }
             assert_eq!(&weights[tensor].data[..want.len()], &want[..], "generator stream of {tensor}");
         }
+        // The input image comes from the same generator: (2u − 1)·√3 on the stream "pixel_values".
+        let mut g = vista::rng::SplitMix64::named(20261213, "pixel_values");
+        let pixels: Vec<f32> = (0..3 * 192 * 192)
+            .map(|_| ((2.0 * g.next_f64() - 1.0) * 3f64.sqrt()) as f32)
+            .collect();
+        assert_eq!(pixels, io["pixel_values"].data, "input stream");
         let model = cfg.init(&device).load_tensors(&weights, true, "seeded").unwrap();
         let out = model.forward(io["pixel_values"].to_tensor(&device));
         let got = HostTensor::from_tensor(&out.last_hidden_state);

@@ -29,7 +29,7 @@ impl HostTensor {
 
     pub fn from_tensor<const D: usize>(t: &Tensor<D>) -> Self {
         let shape = t.dims().to_vec();
-        let data = t.to_data().convert::<f32>().to_vec::<f32>().expect("f32 data");
+        let data = t.to_data().try_into_vec_as::<f32>().expect("f32 data");
         Self { shape, data }
     }
 
@@ -234,7 +234,7 @@ pub fn expected_shapes<M: Module>(module: &M) -> BTreeMap<String, Vec<usize>> {
         }
         fn visit_float<const D: usize>(&mut self, param: &Param<Tensor<D>>) {
             let (name, linear) = self.stack.current();
-            let mut shape = param.lazy_shape().dims.to_vec();
+            let mut shape = param.lazy_shape().to_vec();
             if linear {
                 shape.reverse();
             }

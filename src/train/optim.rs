@@ -128,7 +128,7 @@ pub fn global_norm(grads: &GradMap) -> f64 {
         return 0.0;
     }
     let total = Tensor::cat(parts, 0).sum();
-    let v: f32 = total.into_scalar().to_f32();
+    let v: f32 = total.into_scalar::<f32>();
     (v as f64).sqrt()
 }
 
@@ -249,5 +249,65 @@ impl AdamW {
             );
         }
         Ok(())
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use burn::tensor::{Device, TensorData};
+
+    fn linear(device: &Device) -> burn::nn::Linear {
+        let w = Tensor::<2>::from_data(TensorData::new(vec![1.0f32, -2.0], [2, 1]), device);
+        let b = Tensor::<1>::from_data(TensorData::new(vec![0.5f32], [1]), device);
+        burn::nn::Linear {
+            weight: Param::from_tensor(w),
+            bias: Some(Param::from_tensor(b)),
+        }
+    }
+
+    /// Two AdamW steps on a 2→1 linear layer, checked against PyTorch's update rule by hand.
+    #[test]
+    fn matches_pytorch_adamw_and_global_clipping() {
+        let device = Device::flex().autodiff();
+        let mut model = linear(&device);
+        let mut opt = AdamW::new(AdamWConfig::default());
+        let x = Tensor::<2>::from_data(TensorData::new(vec![3.0f32, 4.0], [1, 2]), &device);
+        // y = w·x + b = 3 − 8 + 0.5 = −4.5; loss = y → dL/dw = x = (3, 4), dL/db = 1.
+        let loss = model.forward(x.clone()).sum();
+        let g = loss.backward();
+        let mut grads = grads_by_name(&model, &g);
+        // Global norm √(9 + 16 + 1) = √26 ≈ 5.0990; clipped to 1 → scale 1/(√26 + 1e-6).
+        let norm = clip_global_norm(&mut grads, 1.0);
+        assert!((norm - 26f64.sqrt()).abs() < 1e-5);
+        let lr = |_: &str| Some(0.1);
+        model = opt.step(model, &grads, &lr);
+        // Step 1: m̂ = g, v̂ = g², update = lr·g/(|g| + 1e-8) ≈ lr·sign(g) = 0.1;
+        // decay first: w ← w·(1 − 0.1·0.01) = w·0.999.
+        let w = HostTensor::from_tensor(&model.weight.val()).data;
+        let b = HostTensor::from_tensor(&model.bias.as_ref().unwrap().val()).data;
+        assert!((w[0] - (1.0 * 0.999 - 0.1)).abs() < 1e-6, "{w:?}");
+        assert!((w[1] - (-2.0 * 0.999 - 0.1)).abs() < 1e-6, "{w:?}");
+        assert!((b[0] - (0.5 * 0.999 - 0.1)).abs() < 1e-6, "{b:?}");
+        // Step 2 with a gradient of 2× the first (unclipped): for each element g2 = 2·g1 where
+        // g1 = the clipped first gradient c = g/√26; m = 0.9·0.1c + 0.1·2c = 0.29c,
+        // v = 0.999·0.001c² + 0.001·4c² = 0.004999c²; m̂ = 0.29c/0.19, v̂ = 0.004999c²/0.001999.
+        // update = 0.1·(0.29/0.19)/√(0.004999/0.001999) = 0.1·1.526316/1.581386 = 0.0965182.
+        let mut grads2 = grads.clone();
+        scale(&mut grads2, 2.0);
+        let w_before = w.clone();
+        model = opt.step(model, &grads2, &lr);
+        let w = HostTensor::from_tensor(&model.weight.val()).data;
+        assert!((w[0] - (w_before[0] * 0.999 - 0.0965182)).abs() < 2e-6, "{w:?}");
+        // Frozen parameters (no learning rate) are untouched.
+        let frozen = |n: &str| if n == "bias" { None } else { Some(0.1) };
+        let b_before = HostTensor::from_tensor(&model.bias.as_ref().unwrap().val()).data;
+        model = opt.step(model, &grads2, &frozen);
+        let b_after = HostTensor::from_tensor(&model.bias.as_ref().unwrap().val()).data;
+        assert_eq!(b_before, b_after);
+        // The state round-trips through host tensors.
+        let mut again = AdamW::new(AdamWConfig::default());
+        again.load_state(opt.step, &opt.state_tensors(), &device).unwrap();
+        assert_eq!(again.state_tensors(), opt.state_tensors());
     }
 }

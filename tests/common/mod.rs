@@ -19,7 +19,11 @@ pub fn load_fixture(rel: &str) -> BTreeMap<String, HostTensor> {
 
 /// The CPU backends every numeric test runs on.
 pub fn cpu_devices() -> Vec<(&'static str, Device)> {
-    vec![("flex", Device::flex()), ("ndarray", Device::ndarray())]
+    use vista::backend::Backend;
+    vec![
+        ("flex", Backend::Flex.device().unwrap()),
+        ("ndarray", Backend::Ndarray.device().unwrap()),
+    ]
 }
 
 pub fn max_abs_diff(a: &[f32], b: &[f32]) -> f32 {
