@@ -9,11 +9,9 @@ use burn::tensor::Device;
 pub fn backends() -> Vec<(String, Device)> {
     let list = std::env::var("VISTA_BENCH_BACKENDS").unwrap_or_else(|_| "flex,ndarray".into());
     list.split(',')
-        .filter_map(|b| match b.trim() {
-            "flex" => Some(("flex".to_string(), Device::flex())),
-            "ndarray" => Some(("ndarray".to_string(), Device::ndarray())),
-            "wgpu" => Some(("wgpu".to_string(), Device::wgpu(Default::default()))),
-            _ => None,
+        .map(|b| {
+            let backend: vista::backend::Backend = b.trim().parse().unwrap();
+            (b.trim().to_string(), backend.device().unwrap())
         })
         .collect()
 }

@@ -45,7 +45,13 @@ fn main() {
                 let g = loss.total.backward();
                 let mut grads = grads_by_name(&model, &g);
                 clip_global_norm(&mut grads, 1.0);
-                let lr = |n: &str| Some(if n.starts_with("encoder.") { 3e-5 } else { 3e-4 });
+                let lr = |n: &str| {
+                    Some(if n.starts_with("encoder.") {
+                        3e-5
+                    } else {
+                        3e-4
+                    })
+                };
                 model = opt.step(model.clone(), &grads, &lr);
             });
             if let Some(mb) = common::peak_rss_mb() {

@@ -22,7 +22,9 @@ impl std::str::FromStr for Backend {
             "flex" => Ok(Self::Flex),
             "ndarray" => Ok(Self::Ndarray),
             "wgpu" => Ok(Self::Wgpu),
-            other => Err(format!("unknown backend {other:?} (expected flex, ndarray or wgpu)")),
+            other => Err(format!(
+                "unknown backend {other:?} (expected flex, ndarray or wgpu)"
+            )),
         }
     }
 }
@@ -46,5 +48,8 @@ impl Backend {
 
 /// The first wgpu device, if the system has any adapter.
 pub fn wgpu_device() -> Option<Device> {
-    Device::enumerate(DeviceType::Wgpu).into_vec().into_iter().next()
+    Device::enumerate(DeviceType::Wgpu)
+        .into_vec()
+        .into_iter()
+        .next()
 }

@@ -55,7 +55,14 @@ fn taps(input: usize, output: usize) -> Vec<Taps> {
 
 /// Resizes a planar `[c, h, w]` image to `[c, out_h, out_w]` (antialiased bilinear), horizontal
 /// pass first.
-pub fn resize_planar(src: &[f32], c: usize, h: usize, w: usize, out_h: usize, out_w: usize) -> Vec<f32> {
+pub fn resize_planar(
+    src: &[f32],
+    c: usize,
+    h: usize,
+    w: usize,
+    out_h: usize,
+    out_w: usize,
+) -> Vec<f32> {
     assert_eq!(src.len(), c * h * w, "planar buffer size");
     let tx = taps(w, out_w);
     let ty = taps(h, out_h);
@@ -148,7 +155,10 @@ mod tests {
         // Left output centre 1.0: taps j=0,1,2 with raw weights 0.75, 0.75, 0.25 → /1.75.
         let left = (0.0 * 0.75 + 8.0 * 0.75 + 16.0 * 0.25) / 1.75;
         let right = (8.0 * 0.25 + 16.0 * 0.75 + 24.0 * 0.75) / 1.75;
-        assert!((out[0] - left).abs() < 1e-5 && (out[1] - right).abs() < 1e-5, "{out:?}");
+        assert!(
+            (out[0] - left).abs() < 1e-5 && (out[1] - right).abs() < 1e-5,
+            "{out:?}"
+        );
     }
 
     #[test]

@@ -25,19 +25,38 @@ fn tiny_model_matches_transformers_layer_by_layer() {
     for (name, device) in cpu_devices() {
         let model = tiny_model(&device);
         let mut hidden = Vec::new();
-        let out = model.forward_with(io["pixel_values"].to_tensor(&device), 1.0, Some(&mut hidden));
+        let out = model.forward_with(
+            io["pixel_values"].to_tensor(&device),
+            1.0,
+            Some(&mut hidden),
+        );
         assert_eq!(out.grid, (2, 3), "non-square grid");
         for (i, h) in hidden.iter().enumerate() {
             let want = &io[&format!("hidden_states.{i}")];
-            assert_close(&format!("{name} hidden_states.{i}"), &HostTensor::from_tensor(h), want, 1e-4);
+            assert_close(
+                &format!("{name} hidden_states.{i}"),
+                &HostTensor::from_tensor(h),
+                want,
+                1e-4,
+            );
         }
         assert_eq!(hidden.len(), tiny_config().num_hidden_layers + 1);
         let got = HostTensor::from_tensor(&out.last_hidden_state);
-        assert_close(&format!("{name} last_hidden_state"), &got, &io["last_hidden_state"], 1e-4);
+        assert_close(
+            &format!("{name} last_hidden_state"),
+            &got,
+            &io["last_hidden_state"],
+            1e-4,
+        );
 
         let sq = model.forward(io["pixel_values_sq"].to_tensor(&device));
         let got = HostTensor::from_tensor(&sq.last_hidden_state);
-        assert_close(&format!("{name} square"), &got, &io["last_hidden_state_sq"], 1e-4);
+        assert_close(
+            &format!("{name} square"),
+            &got,
+            &io["last_hidden_state_sq"],
+            1e-4,
+        );
     }
 }
 
@@ -74,7 +93,11 @@ fn full_vits16_shape_matches_transformers_with_seeded_weights() {
             if tensor == "pixel_values" {
                 continue;
             }
-            assert_eq!(&weights[tensor].data[..want.len()], &want[..], "generator stream of {tensor}");
+            assert_eq!(
+                &weights[tensor].data[..want.len()],
+                &want[..],
+                "generator stream of {tensor}"
+            );
         }
         // The input image comes from the same generator: (2u − 1)·√3 on the stream "pixel_values".
         let mut g = vista::rng::SplitMix64::named(20261213, "pixel_values");
@@ -82,7 +105,10 @@ fn full_vits16_shape_matches_transformers_with_seeded_weights() {
             .map(|_| ((2.0 * g.next_f64() - 1.0) * 3f64.sqrt()) as f32)
             .collect();
         assert_eq!(pixels, io["pixel_values"].data, "input stream");
-        let model = cfg.init(&device).load_tensors(&weights, true, "seeded").unwrap();
+        let model = cfg
+            .init(&device)
+            .load_tensors(&weights, true, "seeded")
+            .unwrap();
         let out = model.forward(io["pixel_values"].to_tensor(&device));
         let got = HostTensor::from_tensor(&out.last_hidden_state);
         let want = &io["last_hidden_state"];

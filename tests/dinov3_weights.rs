@@ -56,36 +56,66 @@ fn incomplete_weights_list_every_problem_by_name_and_shape() {
 fn corrupted_file_is_an_error_naming_it() {
     let dir = tempfile::tempdir().unwrap();
     let bytes = std::fs::read(fixture("dinov3/tiny/model.safetensors")).unwrap();
-    std::fs::copy(fixture("dinov3/tiny/config.json"), dir.path().join("config.json")).unwrap();
+    std::fs::copy(
+        fixture("dinov3/tiny/config.json"),
+        dir.path().join("config.json"),
+    )
+    .unwrap();
     let st = dir.path().join("model.safetensors");
-    for broken in [&bytes[..bytes.len() / 2], &bytes[..5], b"not a safetensors file at all"] {
+    for broken in [
+        &bytes[..bytes.len() / 2],
+        &bytes[..5],
+        b"not a safetensors file at all",
+    ] {
         std::fs::write(&st, broken).unwrap();
-        let err = load_dinov3(&WeightSource::Folder(dir.path().into()), &burn::tensor::Device::flex())
-            .unwrap_err()
-            .to_string();
+        let err = load_dinov3(
+            &WeightSource::Folder(dir.path().into()),
+            &burn::tensor::Device::flex(),
+        )
+        .unwrap_err()
+        .to_string();
         assert!(err.contains("model.safetensors"), "{err}");
     }
     std::fs::remove_file(&st).unwrap();
-    let err = load_dinov3(&WeightSource::Folder(dir.path().into()), &burn::tensor::Device::flex())
-        .unwrap_err()
-        .to_string();
-    assert!(err.contains("model.safetensors") && err.contains("not found"), "{err}");
+    let err = load_dinov3(
+        &WeightSource::Folder(dir.path().into()),
+        &burn::tensor::Device::flex(),
+    )
+    .unwrap_err()
+    .to_string();
+    assert!(
+        err.contains("model.safetensors") && err.contains("not found"),
+        "{err}"
+    );
 }
 
 #[test]
 fn model_prefixed_keys_load_and_save_round_trips() {
     let (cfg, t) = tiny();
-    let prefixed: BTreeMap<String, HostTensor> =
-        t.iter().map(|(k, v)| (format!("model.{k}"), v.clone())).collect();
+    let prefixed: BTreeMap<String, HostTensor> = t
+        .iter()
+        .map(|(k, v)| (format!("model.{k}"), v.clone()))
+        .collect();
     let device = burn::tensor::Device::flex();
-    let model = cfg.init(&device).load_tensors(&prefixed, true, "prefixed").unwrap();
+    let model = cfg
+        .init(&device)
+        .load_tensors(&prefixed, true, "prefixed")
+        .unwrap();
     let dir = tempfile::tempdir().unwrap();
     save_dinov3(&model, &cfg, dir.path()).unwrap();
     let again = load_dinov3(&WeightSource::Folder(dir.path().into()), &device).unwrap();
-    assert_eq!(again.to_tensors(), t, "save → load reproduces the Hugging Face tensors");
+    assert_eq!(
+        again.to_tensors(),
+        t,
+        "save → load reproduces the Hugging Face tensors"
+    );
     // The written file has exactly the Hugging Face names.
-    let (written, _) = vista::model::weights::read_safetensors(&dir.path().join("model.safetensors")).unwrap();
-    assert_eq!(written.keys().collect::<Vec<_>>(), t.keys().collect::<Vec<_>>());
+    let (written, _) =
+        vista::model::weights::read_safetensors(&dir.path().join("model.safetensors")).unwrap();
+    assert_eq!(
+        written.keys().collect::<Vec<_>>(),
+        t.keys().collect::<Vec<_>>()
+    );
 }
 
 #[test]
@@ -95,7 +125,12 @@ fn f16_files_load() {
     let p = dir.path().join("half.safetensors");
     write_safetensors(&p, &t, &BTreeMap::new(), Precision::F16).unwrap();
     let (half, _) = vista::model::weights::read_safetensors(&p).unwrap();
-    let d = max_abs_diff(&half["layer.0.mlp.up_proj.weight"].data, &t["layer.0.mlp.up_proj.weight"].data);
+    let d = max_abs_diff(
+        &half["layer.0.mlp.up_proj.weight"].data,
+        &t["layer.0.mlp.up_proj.weight"].data,
+    );
     assert!(d < 1e-3, "{d}");
-    cfg.init(&burn::tensor::Device::flex()).load_tensors(&half, true, "half").unwrap();
+    cfg.init(&burn::tensor::Device::flex())
+        .load_tensors(&half, true, "half")
+        .unwrap();
 }

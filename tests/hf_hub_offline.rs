@@ -36,8 +36,11 @@ fn hub_repo_id_loads_from_offline_cache() {
     assert_eq!(model.layer.len(), 2);
 
     // A revision that is not cached goes to the (unreachable) Hub and says how to fix it.
-    let err = load_dinov3(&WeightSource::parse(&format!("{DINOV3_VITS16}@v2")), &device)
-        .unwrap_err()
-        .to_string();
+    let err = load_dinov3(
+        &WeightSource::parse(&format!("{DINOV3_VITS16}@v2")),
+        &device,
+    )
+    .unwrap_err()
+    .to_string();
     assert!(err.contains("HF_TOKEN") && err.contains("@v2"), "{err}");
 }

@@ -71,11 +71,24 @@ fn tiny_forward_and_loss_match_pytorch() {
             );
             let p = if ah { "" } else { "noah." };
             let tag = format!("{name} ah={ah}");
-            assert_close(&format!("{tag} action"), &HostTensor::from_tensor(&out.action), &io[&format!("{p}action_pred")], 1e-4);
-            assert_close(&format!("{tag} distance"), &HostTensor::from_tensor(&out.distance), &io[&format!("{p}dist_pred")], 1e-4);
+            assert_close(
+                &format!("{tag} action"),
+                &HostTensor::from_tensor(&out.action),
+                &io[&format!("{p}action_pred")],
+                1e-4,
+            );
+            assert_close(
+                &format!("{tag} distance"),
+                &HostTensor::from_tensor(&out.distance),
+                &io[&format!("{p}dist_pred")],
+                1e-4,
+            );
             let loss = vista_loss(&out, &labels(&io, &device), &LossConfig::default());
             let want = ref_scalar(&io, &format!("{p}loss_total"));
-            assert!((scalar(&loss.total) - want).abs() <= 1e-4 * want.abs().max(1.0), "{tag} total");
+            assert!(
+                (scalar(&loss.total) - want).abs() <= 1e-4 * want.abs().max(1.0),
+                "{tag} total"
+            );
             if ah {
                 for (k, v) in [
                     ("loss_action", &loss.action),
@@ -84,7 +97,11 @@ fn tiny_forward_and_loss_match_pytorch() {
                     ("multi_cos_sim", &loss.multi_cos_sim),
                 ] {
                     let w = ref_scalar(&io, k);
-                    assert!((scalar(v) - w).abs() <= 1e-4 * w.abs().max(1.0), "{tag} {k}: {} vs {w}", scalar(v));
+                    assert!(
+                        (scalar(v) - w).abs() <= 1e-4 * w.abs().max(1.0),
+                        "{tag} {k}: {} vs {w}",
+                        scalar(v)
+                    );
                 }
             }
         }
@@ -107,12 +124,20 @@ fn tiny_gradients_match_pytorch() {
         let grads = loss.total.backward();
         let got = weights::collect_grads(&model, &grads);
         let mut checked = 0;
-        for (k, want) in io.iter().filter_map(|(k, v)| k.strip_prefix("grad.").map(|n| (n, v))) {
-            let g = got.get(k).unwrap_or_else(|| panic!("{name}: no gradient for {k}"));
+        for (k, want) in io
+            .iter()
+            .filter_map(|(k, v)| k.strip_prefix("grad.").map(|n| (n, v)))
+        {
+            let g = got
+                .get(k)
+                .unwrap_or_else(|| panic!("{name}: no gradient for {k}"));
             assert_eq!(g.shape, want.shape, "{k}");
             let rel = rel_err(&g.data, &want.data);
             println!("{name}: grad {k} rel err {rel:e}");
-            assert!(rel <= 1e-3, "{name}: gradient of {k}: relative error {rel:e}");
+            assert!(
+                rel <= 1e-3,
+                "{name}: gradient of {k}: relative error {rel:e}"
+            );
             checked += 1;
         }
         assert!(checked >= 10, "only {checked} gradients in the fixture");
@@ -127,10 +152,17 @@ fn paper_configuration_has_about_42m_parameters() {
     let count: usize = shapes.values().map(|s| s.iter().product::<usize>()).sum();
     println!("VISTA (paper configuration): {count} parameters");
     assert!((41_000_000..=43_000_000).contains(&count), "{count}");
-    let no_ah = VistaConfig { use_action_history: false, ..cfg };
+    let no_ah = VistaConfig {
+        use_action_history: false,
+        ..cfg
+    };
     let shapes = weights::expected_shapes(&no_ah.init(&device));
     let count_no_ah: usize = shapes.values().map(|s| s.iter().product::<usize>()).sum();
-    assert_eq!(count - count_no_ah, 4 * 256 + 256 + 256 * 512 + 512, "history MLP size");
+    assert_eq!(
+        count - count_no_ah,
+        4 * 256 + 256 + 256 * 512 + 512,
+        "history MLP size"
+    );
 }
 
 #[test]
@@ -142,9 +174,18 @@ fn decoder_rope_scores_depend_only_on_relative_position() {
     let attn = &model.decoder.layers[0].attention;
     // Two tokens with fixed content; place them at grid positions (r, c) and (r + dr, c + dc)
     // for several absolute offsets: the score between them must not change.
-    let x = Tensor::<3>::random([1, 2, cfg.d_model], burn::tensor::Distribution::Normal(0.0, 1.0), &device);
+    let x = Tensor::<3>::random(
+        [1, 2, cfg.d_model],
+        burn::tensor::Distribution::Normal(0.0, 1.0),
+        &device,
+    );
     let score = |a: (usize, usize), b: (usize, usize)| {
-        let rope = ImageRope::new(&[a, b], cfg.d_model / cfg.num_heads, cfg.decoder_rope_base, &device);
+        let rope = ImageRope::new(
+            &[a, b],
+            cfg.d_model / cfg.num_heads,
+            cfg.decoder_rope_base,
+            &device,
+        );
         HostTensor::from_tensor(&attn.scores(x.clone(), &rope)).data
     };
     let base = score((0, 0), (1, 2));

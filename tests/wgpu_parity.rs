@@ -14,7 +14,8 @@ use vista::train::optim::{clip_global_norm, grads_by_name, AdamW, AdamWConfig};
 
 fn config() -> VistaConfig {
     let path = fixture("dinov3/tiny/config.json");
-    let encoder = Dinov3Config::from_hf_json(&std::fs::read_to_string(&path).unwrap(), &path).unwrap();
+    let encoder =
+        Dinov3Config::from_hf_json(&std::fs::read_to_string(&path).unwrap(), &path).unwrap();
     VistaConfig {
         encoder,
         image_size: [64, 64],
@@ -28,7 +29,14 @@ fn config() -> VistaConfig {
 }
 
 /// Forward outputs, loss, and the weights after one clipped AdamW step.
-fn run(device: &Device) -> (Vec<f32>, Vec<f32>, f32, std::collections::BTreeMap<String, HostTensor>) {
+fn run(
+    device: &Device,
+) -> (
+    Vec<f32>,
+    Vec<f32>,
+    f32,
+    std::collections::BTreeMap<String, HostTensor>,
+) {
     let io = load_fixture("vista/tiny/io.safetensors");
     let t = load_fixture("vista/tiny/model.safetensors");
     let ad = device.clone().autodiff();
@@ -45,13 +53,22 @@ fn run(device: &Device) -> (Vec<f32>, Vec<f32>, f32, std::collections::BTreeMap<
         mask: io["action_mask"].to_tensor(&ad),
     };
     let loss = vista_loss(&out, &labels, &LossConfig::default());
-    let (act, dist) = (HostTensor::from_tensor(&out.action).data, HostTensor::from_tensor(&out.distance).data);
+    let (act, dist) = (
+        HostTensor::from_tensor(&out.action).data,
+        HostTensor::from_tensor(&out.distance).data,
+    );
     let total = HostTensor::from_tensor(&loss.total).data[0];
     let g = loss.total.backward();
     let mut grads = grads_by_name(&model, &g);
     clip_global_norm(&mut grads, 1.0);
     let mut opt = AdamW::new(AdamWConfig::default());
-    let lr = |n: &str| Some(if n.starts_with("encoder.") { 3e-5 } else { 3e-4 });
+    let lr = |n: &str| {
+        Some(if n.starts_with("encoder.") {
+            3e-5
+        } else {
+            3e-4
+        })
+    };
     let model = opt.step(model, &grads, &lr);
     (act, dist, total, weights::collect(&model))
 }

@@ -2,7 +2,10 @@
 //! tokens, with a learnable temporal embedding per frame and 2D RoPE on the image tokens.
 
 use burn::module::Module;
-use burn::nn::{Dropout, DropoutConfig, Embedding, EmbeddingConfig, LayerNorm, LayerNormConfig, Linear, LinearConfig};
+use burn::nn::{
+    Dropout, DropoutConfig, Embedding, EmbeddingConfig, LayerNorm, LayerNormConfig, Linear,
+    LinearConfig,
+};
 use burn::tensor::activation::gelu;
 use burn::tensor::{Device, Tensor, TensorData};
 
@@ -45,7 +48,11 @@ pub struct Decoder {
 /// first half of each head's dims is rotated by the token's grid row and the second half by
 /// its column; within a half of size Dh, inv_freq_i = base^(−2i/Dh) and the (freqs, freqs)
 /// tiling pairs dim i with i + Dh/2 (split-halves rotate_half).
-pub fn rope2d_tables(positions: &[(usize, usize)], head_dim: usize, base: f64) -> (Vec<f32>, Vec<f32>) {
+pub fn rope2d_tables(
+    positions: &[(usize, usize)],
+    head_dim: usize,
+    base: f64,
+) -> (Vec<f32>, Vec<f32>) {
     let dh = head_dim / 2;
     let inv: Vec<f64> = (0..dh / 2)
         .map(|i| 1.0 / base.powf((2 * i) as f64 / dh as f64))
@@ -79,7 +86,8 @@ impl ImageRope {
         let n = positions.len();
         let (cos, sin) = rope2d_tables(positions, head_dim, base);
         let t = |v: Vec<f32>| {
-            Tensor::<2>::from_data(TensorData::new(v, [n, head_dim]), device).reshape([1, 1, n, head_dim])
+            Tensor::<2>::from_data(TensorData::new(v, [n, head_dim]), device)
+                .reshape([1, 1, n, head_dim])
         };
         Self {
             cos: t(cos),
@@ -130,23 +138,31 @@ impl DecoderLayer {
     pub fn forward(&self, x: Tensor<3>, rope: &ImageRope) -> Tensor<3> {
         let a = self.attention.forward(self.norm1.forward(x.clone()), rope);
         let x = x + self.dropout.forward(a);
-        let m = self.mlp.fc2.forward(gelu(self.mlp.fc1.forward(self.norm2.forward(x.clone()))));
+        let m = self
+            .mlp
+            .fc2
+            .forward(gelu(self.mlp.fc1.forward(self.norm2.forward(x.clone()))));
         x + self.dropout.forward(m)
     }
 }
 
-impl Decoder {
-    pub fn new(
-        frames: usize,
-        d: usize,
-        heads: usize,
-        layers: usize,
-        ff_mult: usize,
-        dropout: f64,
-        rope_base: f64,
-        device: &Device,
-    ) -> Self {
-        let layers = (0..layers)
+/// Decoder sizes (set from [`crate::model::vista::VistaConfig`]).
+#[derive(Debug, Clone, Copy)]
+pub struct DecoderConfig {
+    /// Frames with a temporal embedding: k observations + the goal.
+    pub frames: usize,
+    pub d_model: usize,
+    pub num_heads: usize,
+    pub num_layers: usize,
+    pub ff_mult: usize,
+    pub dropout: f64,
+    pub rope_base: f64,
+}
+
+impl DecoderConfig {
+    pub fn init(&self, device: &Device) -> Decoder {
+        let (d, heads, ff_mult) = (self.d_model, self.num_heads, self.ff_mult);
+        let layers = (0..self.num_layers)
             .map(|_| DecoderLayer {
                 norm1: LayerNormConfig::new(d).init(device),
                 attention: SelfAttention {
@@ -161,22 +177,33 @@ impl Decoder {
                     fc1: LinearConfig::new(d, ff_mult * d).init(device),
                     fc2: LinearConfig::new(ff_mult * d, d).init(device),
                 },
-                dropout: DropoutConfig::new(dropout).init(),
+                dropout: DropoutConfig::new(self.dropout).init(),
             })
             .collect();
-        Self {
-            temporal_embedding: EmbeddingConfig::new(frames, d).init(device),
+        Decoder {
+            temporal_embedding: EmbeddingConfig::new(self.frames, d).init(device),
             layers,
-            rope_base,
+            rope_base: self.rope_base,
         }
     }
+}
 
+impl Decoder {
     pub fn num_heads(&self) -> usize {
-        self.layers.first().map(|l| l.attention.num_heads).unwrap_or(1)
+        self.layers
+            .first()
+            .map(|l| l.attention.num_heads)
+            .unwrap_or(1)
     }
 
     /// The image tokens' RoPE for `frames` images of a `grid` of tokens each.
-    pub fn image_rope(&self, frames: usize, grid: (usize, usize), d: usize, device: &Device) -> ImageRope {
+    pub fn image_rope(
+        &self,
+        frames: usize,
+        grid: (usize, usize),
+        d: usize,
+        device: &Device,
+    ) -> ImageRope {
         let positions: Vec<(usize, usize)> = (0..frames)
             .flat_map(|_| (0..grid.0).flat_map(move |r| (0..grid.1).map(move |c| (r, c))))
             .collect();

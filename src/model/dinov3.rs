@@ -104,8 +104,8 @@ impl Dinov3Config {
                 "pos_embed_shift / pos_embed_jitter augmentation not supported".into(),
             ));
         }
-        if cfg.hidden_size % cfg.num_attention_heads != 0
-            || (cfg.hidden_size / cfg.num_attention_heads) % 4 != 0
+        if !cfg.hidden_size.is_multiple_of(cfg.num_attention_heads)
+            || !(cfg.hidden_size / cfg.num_attention_heads).is_multiple_of(4)
         {
             return Err(err(format!(
                 "hidden_size {} / num_attention_heads {} must give a head dim divisible by 4",
@@ -125,9 +125,8 @@ impl Dinov3Config {
 
     pub fn init(&self, device: &Device) -> Dinov3 {
         let d = self.hidden_size;
-        let linear = |i: usize, o: usize, bias: bool| {
-            LinearConfig::new(i, o).with_bias(bias).init(device)
-        };
+        let linear =
+            |i: usize, o: usize, bias: bool| LinearConfig::new(i, o).with_bias(bias).init(device);
         let norm = || {
             LayerNormConfig::new(d)
                 .with_epsilon(self.layer_norm_eps)
@@ -251,11 +250,9 @@ impl EncoderOutput {
     /// Patch tokens `[B, h·w, C]`.
     pub fn patch_tokens(&self) -> Tensor<3> {
         let [b, n, c] = self.last_hidden_state.dims();
-        self.last_hidden_state.clone().slice([
-            0..b,
-            self.num_prefix_tokens..n,
-            0..c,
-        ])
+        self.last_hidden_state
+            .clone()
+            .slice([0..b, self.num_prefix_tokens..n, 0..c])
     }
 }
 
@@ -346,8 +343,7 @@ impl Rope {
         let [b, h, n, d] = x.dims();
         let prefix = x.clone().slice([0..b, 0..h, 0..self.prefix, 0..d]);
         let patches = x.slice([0..b, 0..h, self.prefix..n, 0..d]);
-        let rotated =
-            patches.clone() * self.cos.clone() + rotate_half(patches) * self.sin.clone();
+        let rotated = patches.clone() * self.cos.clone() + rotate_half(patches) * self.sin.clone();
         Tensor::cat(vec![prefix, rotated], 2)
     }
 }
@@ -467,7 +463,8 @@ pub fn seeded_hf_weights(
         .map(|(name, shape)| {
             let n: usize = shape.iter().product();
             let mut rng = crate::rng::SplitMix64::named(seed, &name);
-            let scale = name.ends_with("layer_scale1.lambda1") || name.ends_with("layer_scale2.lambda1");
+            let scale =
+                name.ends_with("layer_scale1.lambda1") || name.ends_with("layer_scale2.lambda1");
             let norm = name.ends_with("norm1.weight")
                 || name.ends_with("norm2.weight")
                 || name == "norm.weight";

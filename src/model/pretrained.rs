@@ -53,8 +53,7 @@ impl WeightSource {
                     if !f.is_file() {
                         return Err(EncoderError::Config {
                             path: f.clone(),
-                            message: "file not found (expected a Hugging Face model folder)"
-                                .into(),
+                            message: "file not found (expected a Hugging Face model folder)".into(),
                         });
                     }
                 }

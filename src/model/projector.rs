@@ -35,7 +35,10 @@ fn pointwise(conv: &Conv2d, x: Tensor<3>) -> Tensor<3> {
 /// with output channel `c·4 + i·2 + j` for the input at `(2y + i, 2x + j)`, channel `c`.
 pub fn pixel_unshuffle2(x: Tensor<4>) -> Tensor<3> {
     let [n, h, w, c] = x.dims();
-    assert!(h % 2 == 0 && w % 2 == 0, "patch grid {h}×{w} must be even for pixel unshuffle");
+    assert!(
+        h % 2 == 0 && w % 2 == 0,
+        "patch grid {h}×{w} must be even for pixel unshuffle"
+    );
     x.reshape([n, h / 2, 2, w / 2, 2, c])
         .permute([0, 1, 3, 5, 2, 4])
         .reshape([n, (h / 2) * (w / 2), 4 * c])

@@ -8,7 +8,7 @@ use burn::tensor::{Device, Tensor};
 use serde::{Deserialize, Serialize};
 
 use super::action_history::ActionHistory;
-use super::decoder::Decoder;
+use super::decoder::{Decoder, DecoderConfig};
 use super::dinov3::{Dinov3, Dinov3Config};
 use super::projector::Projector;
 
@@ -76,13 +76,15 @@ impl VistaConfig {
 
     pub fn validate(&self) -> Result<(), String> {
         let p = 2 * self.encoder.patch_size;
-        if self.image_size[0] % p != 0 || self.image_size[1] % p != 0 {
+        if !self.image_size[0].is_multiple_of(p) || !self.image_size[1].is_multiple_of(p) {
             return Err(format!(
                 "image_size {:?} must be multiples of {p} (2 × patch size, for pixel unshuffle)",
                 self.image_size
             ));
         }
-        if self.d_model % self.num_heads != 0 || (self.d_model / self.num_heads) % 4 != 0 {
+        if !self.d_model.is_multiple_of(self.num_heads)
+            || !(self.d_model / self.num_heads).is_multiple_of(4)
+        {
             return Err(format!(
                 "d_model {} / num_heads {} must give a head dim divisible by 4 (2D RoPE)",
                 self.d_model, self.num_heads
@@ -107,16 +109,16 @@ impl VistaConfig {
             action_history: self
                 .use_action_history
                 .then(|| ActionHistory::new(4, self.action_hidden, d, device)),
-            decoder: Decoder::new(
-                self.context + 1,
-                d,
-                self.num_heads,
-                self.num_layers,
-                self.ff_mult,
-                self.dropout,
-                self.decoder_rope_base,
-                device,
-            ),
+            decoder: DecoderConfig {
+                frames: self.context + 1,
+                d_model: d,
+                num_heads: self.num_heads,
+                num_layers: self.num_layers,
+                ff_mult: self.ff_mult,
+                dropout: self.dropout,
+                rope_base: self.decoder_rope_base,
+            }
+            .init(device),
             readout: EmbeddingConfig::new(2, d).init(device),
             distance_head: head(1),
             action_head: head(self.horizon * self.action_dim()),
@@ -190,8 +192,13 @@ impl Vista {
         coord_scale: f64,
     ) -> VistaOutput {
         let [b, k, c, h, w] = obs.dims();
-        assert_eq!(k, self.context, "expected {} observation frames, got {k}", self.context);
-        let images = Tensor::cat(vec![obs, goal.unsqueeze_dim(1)], 1).reshape([b * (k + 1), c, h, w]);
+        assert_eq!(
+            k, self.context,
+            "expected {} observation frames, got {k}",
+            self.context
+        );
+        let images =
+            Tensor::cat(vec![obs, goal.unsqueeze_dim(1)], 1).reshape([b * (k + 1), c, h, w]);
         let frames = self.encode_frames(images, coord_scale);
         let [_, t, d] = frames.tokens.dims();
         let tokens = frames.tokens.reshape([b, k + 1, t, d]);
@@ -199,7 +206,12 @@ impl Vista {
     }
 
     /// The decoder and heads over already encoded frames `[B, k + 1, T, d]` (goal last).
-    pub fn decode(&self, frames: Tensor<4>, grid: (usize, usize), history: Option<Tensor<3>>) -> VistaOutput {
+    pub fn decode(
+        &self,
+        frames: Tensor<4>,
+        grid: (usize, usize),
+        history: Option<Tensor<3>>,
+    ) -> VistaOutput {
         let [b, f, t, d] = frames.dims();
         let device = frames.device();
         let temporal = self.decoder.temporal_embedding.weight.val(); // [k + 1, d]
@@ -207,7 +219,12 @@ impl Vista {
         let mut seq = vec![img];
         if let (Some(mlp), Some(hist)) = (&self.action_history, history) {
             let [_, nh, _] = hist.dims();
-            assert_eq!(nh, self.context - 1, "expected {} history steps, got {nh}", self.context - 1);
+            assert_eq!(
+                nh,
+                self.context - 1,
+                "expected {} history steps, got {nh}",
+                self.context - 1
+            );
             let tok = mlp.forward(hist) + temporal.slice([0..nh, 0..d]).unsqueeze::<3>();
             seq.push(tok);
         }
@@ -216,7 +233,10 @@ impl Vista {
         let n = x.dims()[1];
         let rope = self.decoder.image_rope(f, grid, d, &device);
         let out = self.decoder.forward(x, &rope);
-        let dist_tok = out.clone().slice([0..b, n - 2..n - 1, 0..d]).reshape([b, d]);
+        let dist_tok = out
+            .clone()
+            .slice([0..b, n - 2..n - 1, 0..d])
+            .reshape([b, d]);
         let act_tok = out.slice([0..b, n - 1..n, 0..d]).reshape([b, d]);
         let distance = self.distance_head.forward(dist_tok).reshape([b]);
         let raw = self

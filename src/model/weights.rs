@@ -23,7 +23,11 @@ pub struct HostTensor {
 
 impl HostTensor {
     pub fn new(shape: Vec<usize>, data: Vec<f32>) -> Self {
-        assert_eq!(shape.iter().product::<usize>(), data.len(), "shape/data mismatch");
+        assert_eq!(
+            shape.iter().product::<usize>(),
+            data.len(),
+            "shape/data mismatch"
+        );
         Self { shape, data }
     }
 
@@ -34,7 +38,10 @@ impl HostTensor {
     }
 
     pub fn to_tensor<const D: usize>(&self, device: &burn::tensor::Device) -> Tensor<D> {
-        Tensor::from_data(TensorData::new(self.data.clone(), self.shape.clone()), device)
+        Tensor::from_data(
+            TensorData::new(self.data.clone(), self.shape.clone()),
+            device,
+        )
     }
 
     fn transposed_2d(&self) -> Self {
@@ -48,6 +55,11 @@ impl HostTensor {
         Self::new(vec![c, r], out)
     }
 }
+
+/// Tensors by PyTorch name.
+pub type TensorMap = BTreeMap<String, HostTensor>;
+/// Safetensors string metadata.
+pub type Metadata = BTreeMap<String, String>;
 
 /// Everything wrong with a weight set, listed at once so a user fixes a file in one go.
 #[derive(Debug, Default, Clone, PartialEq)]
@@ -326,9 +338,7 @@ pub fn load<M: Module>(
 
 /// Reads every tensor of a safetensors file as f32 (f16, bf16 and f64 are converted), with
 /// the file's metadata.
-pub fn read_safetensors(
-    path: &Path,
-) -> Result<(BTreeMap<String, HostTensor>, BTreeMap<String, String>), WeightsError> {
+pub fn read_safetensors(path: &Path) -> Result<(TensorMap, Metadata), WeightsError> {
     let bytes = std::fs::read(path).map_err(|source| WeightsError::Io {
         path: path.to_path_buf(),
         source,
@@ -337,10 +347,7 @@ pub fn read_safetensors(
 }
 
 /// As [`read_safetensors`], from bytes already in memory (`path` only names them in errors).
-pub fn parse_safetensors(
-    bytes: &[u8],
-    path: &Path,
-) -> Result<(BTreeMap<String, HostTensor>, BTreeMap<String, String>), WeightsError> {
+pub fn parse_safetensors(bytes: &[u8], path: &Path) -> Result<(TensorMap, Metadata), WeightsError> {
     let format = |e: safetensors::SafeTensorError| WeightsError::Format {
         path: path.to_path_buf(),
         message: e.to_string(),
@@ -424,8 +431,10 @@ pub fn to_safetensors_bytes(
             (n.clone(), view)
         })
         .collect();
-    let meta: std::collections::HashMap<String, String> =
-        metadata.iter().map(|(k, v)| (k.clone(), v.clone())).collect();
+    let meta: std::collections::HashMap<String, String> = metadata
+        .iter()
+        .map(|(k, v)| (k.clone(), v.clone()))
+        .collect();
     safetensors::serialize(views, Some(meta)).expect("serialize safetensors")
 }
 

@@ -17,7 +17,10 @@ pub struct LossConfig {
 
 impl Default for LossConfig {
     fn default() -> Self {
-        Self { lambda: 0.5, mu: 0.01 }
+        Self {
+            lambda: 0.5,
+            mu: 0.01,
+        }
     }
 }
 
@@ -59,12 +62,17 @@ pub fn vista_loss(out: &VistaOutput, labels: &Labels, cfg: &LossConfig) -> LossO
     let sq = (out.action.clone() - labels.action.clone()).square();
     let per_sample = sq.reshape([b, l * a]).mean_dim(1).reshape([b]);
     let action = action_reduce(per_sample, &labels.mask);
-    let distance = (out.distance.clone() - labels.distance.clone()).square().mean();
+    let distance = (out.distance.clone() - labels.distance.clone())
+        .square()
+        .mean();
     let total = action.clone() * cfg.lambda + distance.clone() * (cfg.mu * (1.0 - cfg.lambda));
 
     let pxy = out.action.clone().detach().slice([0..b, 0..l, 0..2]);
     let lxy = labels.action.clone().slice([0..b, 0..l, 0..2]);
-    let per_wp = cosine(pxy.clone(), lxy.clone()).reshape([b, l]).mean_dim(1).reshape([b]);
+    let per_wp = cosine(pxy.clone(), lxy.clone())
+        .reshape([b, l])
+        .mean_dim(1)
+        .reshape([b]);
     let cos_sim = action_reduce(per_wp, &labels.mask);
     let flat = cosine(pxy.reshape([b, l * 2]), lxy.reshape([b, l * 2])).reshape([b]);
     let multi_cos_sim = action_reduce(flat, &labels.mask);

@@ -1,3 +1,4 @@
+pub mod checkpoint;
 pub mod loss;
 pub mod optim;
 pub mod schedule;

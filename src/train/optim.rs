@@ -298,7 +298,10 @@ mod tests {
         let w_before = w.clone();
         model = opt.step(model, &grads2, &lr);
         let w = HostTensor::from_tensor(&model.weight.val()).data;
-        assert!((w[0] - (w_before[0] * 0.999 - 0.0965182)).abs() < 2e-6, "{w:?}");
+        assert!(
+            (w[0] - (w_before[0] * 0.999 - 0.0965182)).abs() < 2e-6,
+            "{w:?}"
+        );
         // Frozen parameters (no learning rate) are untouched.
         let frozen = |n: &str| if n == "bias" { None } else { Some(0.1) };
         let b_before = HostTensor::from_tensor(&model.bias.as_ref().unwrap().val()).data;
@@ -307,7 +310,9 @@ mod tests {
         assert_eq!(b_before, b_after);
         // The state round-trips through host tensors.
         let mut again = AdamW::new(AdamWConfig::default());
-        again.load_state(opt.step, &opt.state_tensors(), &device).unwrap();
+        again
+            .load_state(opt.step, &opt.state_tensors(), &device)
+            .unwrap();
         assert_eq!(again.state_tensors(), opt.state_tensors());
     }
 }

@@ -8,7 +8,9 @@ use burn::tensor::Device;
 use vista::model::weights::{read_safetensors, HostTensor};
 
 pub fn fixture(rel: &str) -> PathBuf {
-    Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/fixtures").join(rel)
+    Path::new(env!("CARGO_MANIFEST_DIR"))
+        .join("tests/fixtures")
+        .join(rel)
 }
 
 pub fn load_fixture(rel: &str) -> BTreeMap<String, HostTensor> {
