@@ -435,7 +435,8 @@ pub fn to_safetensors_bytes(
         .iter()
         .map(|(k, v)| (k.clone(), v.clone()))
         .collect();
-    safetensors::serialize(views, Some(meta)).expect("serialize safetensors")
+    let meta = (!meta.is_empty()).then_some(meta);
+    safetensors::serialize(views, meta).expect("serialize safetensors")
 }
 
 /// Writes a safetensors file atomically: a crash leaves either the old file or the new one,
