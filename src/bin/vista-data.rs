@@ -1,0 +1,364 @@
+//! `vista-data`: look at GNM-format trajectory data the way training will see it.
+//!
+//! The data config is `<root>/data_config.toml` unless `--config` names one (the repository's
+//! `datasets/gnm.toml` describes the five GNM datasets).
+
+use std::path::{Path, PathBuf};
+use std::process::ExitCode;
+
+use anyhow::{Context, Result};
+use clap::{Parser, Subcommand};
+use image::{imageops, Rgb, RgbImage};
+
+use vista::data::check::{self, CheckOptions};
+use vista::data::config::{DataConfig, SampleConfig};
+use vista::data::sample::{Sample, SampleIndex};
+use vista::data::{split, stats, Trajectory, DEFAULT_CONFIG_NAME};
+
+#[derive(Parser)]
+#[command(
+    name = "vista-data",
+    about = "Check, summarize, split and sample GNM trajectory data"
+)]
+struct Cli {
+    /// Data config (TOML with [datasets.<name>] tables); default <root>/data_config.toml.
+    #[arg(long, global = true)]
+    config: Option<PathBuf>,
+    /// Sample rules (TOML, fields of SampleConfig); default the paper's.
+    #[arg(long, global = true)]
+    sample_config: Option<PathBuf>,
+    #[command(subcommand)]
+    command: Command,
+}
+
+#[derive(Subcommand)]
+enum Command {
+    /// List every bad trajectory with its reasons; exits 1 if any.
+    Check {
+        root: PathBuf,
+        /// Decode every image fully (default: read headers only).
+        #[arg(long)]
+        decode: bool,
+        #[arg(long)]
+        json: bool,
+    },
+    /// Per dataset: trajectories, hours, rate, step size per spacing, straight/curved speeds.
+    Stats {
+        root: PathBuf,
+        #[arg(long)]
+        json: bool,
+    },
+    /// One sample's labels, and optionally a PNG strip of its observations and goal.
+    Sample {
+        root: PathBuf,
+        #[arg(long)]
+        dataset: String,
+        #[arg(long)]
+        traj: String,
+        /// Current frame t.
+        #[arg(long)]
+        time: usize,
+        /// Frames between consecutive observations/waypoints.
+        #[arg(long)]
+        spacing: usize,
+        /// Goal offset g in steps of the spacing (default: max_action_goal, or the farthest
+        /// goal inside the trajectory if that is nearer).
+        #[arg(long)]
+        goal: Option<usize>,
+        #[arg(long)]
+        json: bool,
+        #[arg(long)]
+        png: Option<PathBuf>,
+    },
+    /// Write seeded train/test splits (80/20) for a dataset.
+    Split {
+        root: PathBuf,
+        #[arg(long)]
+        dataset: String,
+        #[arg(long, default_value_t = 0)]
+        seed: u64,
+        #[arg(long, default_value_t = 0.8)]
+        train_fraction: f64,
+        /// Replace existing split files.
+        #[arg(long)]
+        force: bool,
+    },
+}
+
+fn main() -> ExitCode {
+    let cli = Cli::parse();
+    match run(cli) {
+        Ok(code) => code,
+        Err(e) => {
+            eprintln!("error: {e:#}");
+            ExitCode::from(2)
+        }
+    }
+}
+
+fn load_configs(
+    cli_config: &Option<PathBuf>,
+    sample: &Option<PathBuf>,
+    root: &Path,
+) -> Result<(DataConfig, SampleConfig)> {
+    let path = cli_config
+        .clone()
+        .unwrap_or_else(|| root.join(DEFAULT_CONFIG_NAME));
+    if !path.exists() {
+        anyhow::bail!(
+            "no data config at {} (pass --config, e.g. datasets/gnm.toml)",
+            path.display()
+        );
+    }
+    let data = DataConfig::from_file(&path)?;
+    let sample = match sample {
+        None => SampleConfig::default(),
+        Some(p) => {
+            let text = std::fs::read_to_string(p).with_context(|| p.display().to_string())?;
+            let c: SampleConfig = toml::from_str(&text).with_context(|| p.display().to_string())?;
+            c.validate()
+                .map_err(|m| anyhow::anyhow!("{}: {m}", p.display()))?;
+            c
+        }
+    };
+    Ok((data, sample))
+}
+
+fn run(cli: Cli) -> Result<ExitCode> {
+    let root = match &cli.command {
+        Command::Check { root, .. }
+        | Command::Stats { root, .. }
+        | Command::Sample { root, .. }
+        | Command::Split { root, .. } => root.clone(),
+    };
+    let (data, sample_cfg) = load_configs(&cli.config, &cli.sample_config, &root)?;
+    match cli.command {
+        Command::Check { decode, json, .. } => {
+            let opts = CheckOptions {
+                decode_images: decode,
+            };
+            let report = check::check_all(&root, &data, &sample_cfg, opts);
+            if json {
+                println!("{}", serde_json::to_string_pretty(&report)?);
+            } else {
+                for d in &report {
+                    for e in &d.errors {
+                        println!("ERROR {}: {e}", d.dataset);
+                    }
+                    for t in &d.bad {
+                        for p in &t.problems {
+                            println!(
+                                "BAD {}/{}: {}: {} [{}]",
+                                d.dataset,
+                                t.name,
+                                p.kind.as_str(),
+                                p.detail,
+                                p.path.display()
+                            );
+                        }
+                    }
+                    println!(
+                        "{}: {} trajectories, {} ok ({} frames), {} bad",
+                        d.dataset,
+                        d.trajectories,
+                        d.ok,
+                        d.frames_ok,
+                        d.bad.len()
+                    );
+                }
+            }
+            let clean = report.iter().all(|d| d.is_clean());
+            Ok(if clean {
+                ExitCode::SUCCESS
+            } else {
+                ExitCode::from(1)
+            })
+        }
+        Command::Stats { json, .. } => {
+            let s = stats::collect(&root, &data)?;
+            if json {
+                println!("{}", serde_json::to_string_pretty(&s)?);
+            } else {
+                print!("{}", stats::table(&s));
+            }
+            Ok(ExitCode::SUCCESS)
+        }
+        Command::Sample {
+            dataset,
+            traj,
+            time,
+            spacing,
+            goal,
+            json,
+            png,
+            ..
+        } => {
+            let ds = data.dataset(&dataset).map_err(anyhow::Error::msg)?.clone();
+            let dir = root.join(&ds.data_folder).join(&traj);
+            let t = Trajectory::load(&dir)?;
+            let n = t.len();
+            let index = SampleIndex::new(
+                sample_cfg.clone(),
+                vec![(dataset.clone(), ds.clone(), vec![t])],
+            )
+            .map_err(anyhow::Error::msg)?;
+            let goal = goal.unwrap_or_else(|| {
+                sample_cfg
+                    .max_action_goal
+                    .min(index.max_goal_offset(0, time, spacing))
+                    .max(1)
+            });
+            let (k, l) = (sample_cfg.context, sample_cfg.horizon);
+            let lo = (k - 1) * spacing;
+            let hi = n as isize - ds.end_slack as isize - (l * spacing) as isize;
+            if (time as isize) < lo as isize || time as isize >= hi {
+                eprintln!(
+                    "note: t = {time} at spacing {spacing} is outside the training range {lo} ≤ t < {hi}; frames past the ends are padded"
+                );
+            }
+            let s = index.sample_at(&dataset, &traj, time, spacing, goal)?;
+            if json {
+                println!("{}", serde_json::to_string_pretty(&s)?);
+            } else {
+                print!("{}", describe(&s));
+            }
+            if let Some(path) = png {
+                strip(&s)?
+                    .save(&path)
+                    .with_context(|| path.display().to_string())?;
+                eprintln!("wrote {}", path.display());
+            }
+            Ok(ExitCode::SUCCESS)
+        }
+        Command::Split {
+            dataset,
+            seed,
+            train_fraction,
+            force,
+            ..
+        } => {
+            let ds = data.dataset(&dataset).map_err(anyhow::Error::msg)?;
+            let (train, test) =
+                split::write_split(&root, &dataset, ds, seed, train_fraction, force)?;
+            println!(
+                "{dataset}: {} train, {} test → {}",
+                train.len(),
+                test.len(),
+                root.join(&ds.split_folder).display()
+            );
+            Ok(ExitCode::SUCCESS)
+        }
+    }
+}
+
+fn describe(s: &Sample) -> String {
+    let row = |v: &[f32; 4]| format!("[{:8.4} {:8.4} {:7.4} {:7.4}]", v[0], v[1], v[2], v[3]);
+    let mut out = format!(
+        "{}/{}  t={} spacing={} ({:.3} Hz)  goal: g={} frame {}\n",
+        s.dataset, s.traj, s.time, s.spacing, s.rate_hz, s.goal_offset, s.goal_frame
+    );
+    out += &format!("obs frames: {:?}\n", s.obs_frames);
+    out += &format!(
+        "phi = {:.6} m{}{}\n",
+        s.phi,
+        if s.phi_guarded {
+            "  (stopped-robot guard)"
+        } else {
+            ""
+        },
+        if s.padded { "  (padded at an end)" } else { "" }
+    );
+    out += "history (x/phi, y/phi, cos dyaw, sin dyaw), oldest first:\n";
+    for h in &s.history {
+        out += &format!("  {}\n", row(h));
+    }
+    out += "waypoints:\n";
+    for w in &s.waypoints {
+        out += &format!("  {}\n", row(w));
+    }
+    out += &format!(
+        "goal position: [{:.4} {:.4}]  distance = {:.4}  action_mask = {}\n",
+        s.goal_position[0], s.goal_position[1], s.distance, s.action_mask
+    );
+    out
+}
+
+const TILE: u32 = 96;
+const GAP: u32 = 8;
+
+/// Observation frames (oldest first), the goal framed in green, and a top-down plot of the
+/// normalized history (blue) and waypoints (red) around the robot at t (white, facing up).
+fn strip(s: &Sample) -> Result<RgbImage> {
+    let load = |p: &Path| -> Result<RgbImage> {
+        let img = image::open(p).with_context(|| p.display().to_string())?;
+        Ok(imageops::resize(
+            &img.to_rgb8(),
+            TILE,
+            TILE,
+            imageops::FilterType::Triangle,
+        ))
+    };
+    let n = s.obs_images.len() as u32;
+    let width = n * (TILE + 2) + GAP + (TILE + 4) + GAP + TILE * 2;
+    let mut canvas = RgbImage::from_pixel(width, TILE * 2, Rgb([32, 32, 32]));
+    let y0 = TILE / 2;
+    for (i, p) in s.obs_images.iter().enumerate() {
+        imageops::overlay(
+            &mut canvas,
+            &load(p)?,
+            (i as u32 * (TILE + 2)) as i64,
+            y0 as i64,
+        );
+    }
+    let gx = n * (TILE + 2) + GAP;
+    for y in y0 - 2..y0 + TILE + 2 {
+        for x in gx..gx + TILE + 4 {
+            canvas.put_pixel(x, y, Rgb([0, 200, 0]));
+        }
+    }
+    imageops::overlay(&mut canvas, &load(&s.goal_image)?, gx as i64 + 2, y0 as i64);
+    // Plot: robot at the centre, forward (x) up, left (y) to the left.
+    let px = gx + TILE + 4 + GAP;
+    let size = TILE * 2;
+    let mut pts: Vec<[f32; 2]> = Vec::new();
+    // Observation poses in the robot frame at t, composed backwards from the history steps:
+    // pose(j) = pose(j+1) ∘ step_j⁻¹, with step_j = (d in frame j, θ_j).
+    let mut hist = Vec::new();
+    let (mut a, mut alpha) = ([0.0f32, 0.0], 0.0f32);
+    for h in s.history.iter().rev() {
+        let th = h[3].atan2(h[2]);
+        alpha -= th;
+        let (sn, cs) = alpha.sin_cos();
+        a = [
+            a[0] - (cs * h[0] - sn * h[1]),
+            a[1] - (sn * h[0] + cs * h[1]),
+        ];
+        hist.push(a);
+    }
+    pts.extend(&hist);
+    pts.extend(s.waypoints.iter().map(|w| [w[0], w[1]]));
+    let extent = pts
+        .iter()
+        .fold(1.0f32, |m, p| m.max(p[0].abs()).max(p[1].abs()));
+    let scale = (size as f32 / 2.0 - 6.0) / extent;
+    let mut dot = |p: [f32; 2], c: Rgb<u8>| {
+        let cx = px as f32 + size as f32 / 2.0 - p[1] * scale;
+        let cy = size as f32 / 2.0 - p[0] * scale;
+        for dy in -2i32..=2 {
+            for dx in -2i32..=2 {
+                let (x, y) = (cx as i32 + dx, cy as i32 + dy);
+                if x >= px as i32 && x < (px + size) as i32 && y >= 0 && y < size as i32 {
+                    canvas.put_pixel(x as u32, y as u32, c);
+                }
+            }
+        }
+    };
+    for p in hist {
+        dot(p, Rgb([80, 140, 255]));
+    }
+    for w in &s.waypoints {
+        dot([w[0], w[1]], Rgb([255, 60, 60]));
+    }
+    dot([0.0, 0.0], Rgb([255, 255, 255]));
+    Ok(canvas)
+}

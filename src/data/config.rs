@@ -1,0 +1,319 @@
+//! The data config (which datasets, where, at what rate) and the sample rules.
+//!
+//! The TOML layout of [`DataConfig`] is shared with the synthetic-world generator, so its field
+//! names are fixed; unknown fields are rejected (a typo must not silently fall back to a default).
+
+use std::collections::BTreeMap;
+use std::path::{Path, PathBuf};
+
+use serde::{Deserialize, Serialize};
+
+/// `[datasets.<name>]` tables, keyed by dataset name.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct DataConfig {
+    pub datasets: BTreeMap<String, DatasetConfig>,
+}
+
+/// One processed GNM dataset. Paths are relative to the data root given on the command line.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct DatasetConfig {
+    /// Trajectory folders live in `<root>/<data_folder>/<traj_name>/`.
+    pub data_folder: PathBuf,
+    /// `<root>/<split_folder>/{train,test}/traj_names.txt`.
+    pub split_folder: PathBuf,
+    /// Frame rate of the processed folders (Hz).
+    pub processed_rate_hz: f64,
+    /// Lowest effective rate to resample to (Hz); bounds the spacing set.
+    pub min_rate_hz: f64,
+    /// Metres per frame at the processed rate (ViNT's constant, for `dataset_constant` φ).
+    pub metric_waypoint_spacing: f64,
+    /// Frames dropped at the end as current frames (trajectories that end in collisions).
+    #[serde(default)]
+    pub end_slack: usize,
+    /// How the loader decodes images.
+    #[serde(default)]
+    pub image_kind: ImageKind,
+}
+
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum ImageKind {
+    #[default]
+    Rgb,
+    Depth8,
+    Depth16,
+}
+
+/// Where φ (the step size that normalizes every label) comes from.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum StepSizeMode {
+    /// The paper (§4.1): the mean distance between frames `s` apart over the sample's whole
+    /// trajectory.
+    #[default]
+    Trajectory,
+    /// MetricNet: the mean spacing of the sample's own ℓ waypoints.
+    Waypoints,
+    /// ViNT: `metric_waypoint_spacing · s`.
+    DatasetConstant,
+}
+
+/// What to do with a trajectory that `check` would call bad.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum BadTrajectoryPolicy {
+    /// Leave it out with one warning line.
+    #[default]
+    Skip,
+    /// Refuse to build the index.
+    Fail,
+}
+
+/// VISTA's sample rules; defaults are the paper's. Embeddable in the training config.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct SampleConfig {
+    /// k: observation frames t−(k−1)s … t (also gives k−1 history steps).
+    pub context: usize,
+    /// ℓ: waypoints t+s … t+ℓs.
+    pub horizon: usize,
+    /// Goal offsets g (in steps of s) are drawn uniformly from [min_goal, max_goal].
+    pub min_goal: usize,
+    pub max_goal: usize,
+    /// The action loss is masked in (mask = true) only when g ≤ this.
+    pub max_action_goal: usize,
+    pub step_size: StepSizeMode,
+    /// Stopped-robot guard (metres): φ is raised to at least this, so a robot standing still
+    /// gets labels ≈ 0 instead of odometry noise divided by ≈ 0. 1 cm is ~10× below the
+    /// smallest per-frame step in the five datasets.
+    pub min_step_size: f64,
+    pub bad_trajectory: BadTrajectoryPolicy,
+}
+
+impl Default for SampleConfig {
+    fn default() -> Self {
+        SampleConfig {
+            context: 5,
+            horizon: 5,
+            min_goal: 1,
+            max_goal: 20,
+            max_action_goal: 10,
+            step_size: StepSizeMode::Trajectory,
+            min_step_size: 0.01,
+            bad_trajectory: BadTrajectoryPolicy::Skip,
+        }
+    }
+}
+
+#[derive(Debug, thiserror::Error)]
+pub enum ConfigError {
+    #[error("{path}: {source}")]
+    Io {
+        path: PathBuf,
+        source: std::io::Error,
+    },
+    #[error("{origin}: {message}")]
+    Invalid { origin: String, message: String },
+}
+
+impl DataConfig {
+    pub fn from_file(path: &Path) -> Result<Self, ConfigError> {
+        let text = std::fs::read_to_string(path).map_err(|source| ConfigError::Io {
+            path: path.to_owned(),
+            source,
+        })?;
+        Self::parse(&text, &path.display().to_string())
+    }
+
+    #[allow(clippy::should_implement_trait)] // returns our error type, mirrors `from_file`
+    pub fn from_str(text: &str) -> Result<Self, ConfigError> {
+        Self::parse(text, "data config")
+    }
+
+    fn parse(text: &str, origin: &str) -> Result<Self, ConfigError> {
+        let cfg: DataConfig = toml::from_str(text).map_err(|e| ConfigError::Invalid {
+            origin: origin.to_owned(),
+            message: e.to_string(),
+        })?;
+        cfg.validate().map_err(|message| ConfigError::Invalid {
+            origin: origin.to_owned(),
+            message,
+        })?;
+        Ok(cfg)
+    }
+
+    pub fn validate(&self) -> Result<(), String> {
+        if self.datasets.is_empty() {
+            return Err("no [datasets.<name>] table".into());
+        }
+        for (name, d) in &self.datasets {
+            d.validate().map_err(|m| format!("dataset '{name}': {m}"))?;
+        }
+        Ok(())
+    }
+
+    /// The named dataset, or an error listing the known ones.
+    pub fn dataset(&self, name: &str) -> Result<&DatasetConfig, String> {
+        self.datasets.get(name).ok_or_else(|| {
+            let known: Vec<&str> = self.datasets.keys().map(String::as_str).collect();
+            format!(
+                "no dataset '{name}' in the data config (known: {})",
+                known.join(", ")
+            )
+        })
+    }
+}
+
+impl DatasetConfig {
+    pub fn validate(&self) -> Result<(), String> {
+        let pos = |x: f64| x.is_finite() && x > 0.0;
+        if self.data_folder.as_os_str().is_empty() {
+            return Err("data_folder is empty".into());
+        }
+        if !pos(self.processed_rate_hz) {
+            return Err(format!(
+                "processed_rate_hz = {} must be > 0",
+                self.processed_rate_hz
+            ));
+        }
+        if !pos(self.min_rate_hz) || self.min_rate_hz > self.processed_rate_hz {
+            return Err(format!(
+                "min_rate_hz = {} must be in (0, processed_rate_hz = {}]",
+                self.min_rate_hz, self.processed_rate_hz
+            ));
+        }
+        if !pos(self.metric_waypoint_spacing) {
+            return Err(format!(
+                "metric_waypoint_spacing = {} must be > 0",
+                self.metric_waypoint_spacing
+            ));
+        }
+        Ok(())
+    }
+
+    /// The spacings s whose effective rate `processed_rate_hz / s` lies in
+    /// [min_rate_hz, processed_rate_hz]: always 1, 2, …, ⌊processed/min⌋.
+    pub fn spacings(&self) -> Vec<usize> {
+        let max = (self.processed_rate_hz / self.min_rate_hz * (1.0 + 1e-9)).floor() as usize;
+        (1..=max.max(1)).collect()
+    }
+
+    /// Largest spacing of the set.
+    pub fn max_spacing(&self) -> usize {
+        self.spacings().last().copied().unwrap_or(1)
+    }
+
+    pub fn rate_hz(&self, spacing: usize) -> f64 {
+        self.processed_rate_hz / spacing as f64
+    }
+}
+
+impl SampleConfig {
+    pub fn validate(&self) -> Result<(), String> {
+        if self.context < 1 {
+            return Err("context must be ≥ 1".into());
+        }
+        if self.horizon < 1 {
+            return Err("horizon must be ≥ 1".into());
+        }
+        if self.min_goal < 1 || self.min_goal > self.max_goal {
+            return Err(format!(
+                "goal range [{}, {}] must satisfy 1 ≤ min_goal ≤ max_goal (no negative goals)",
+                self.min_goal, self.max_goal
+            ));
+        }
+        if !(self.min_step_size.is_finite() && self.min_step_size > 0.0) {
+            return Err(format!(
+                "min_step_size = {} must be > 0",
+                self.min_step_size
+            ));
+        }
+        Ok(())
+    }
+
+    /// Fewest frames a trajectory needs for one sample at spacing 1:
+    /// t ≥ k−1 and t + ℓ < T − end_slack.
+    pub fn min_frames(&self, end_slack: usize) -> usize {
+        (self.context - 1) + self.horizon + end_slack + 1
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    const RECON: &str = r#"
+[datasets.recon]
+data_folder = "recon"
+split_folder = "data_splits/recon"
+processed_rate_hz = 4.0
+min_rate_hz = 2.0
+metric_waypoint_spacing = 0.25
+end_slack = 3
+image_kind = "rgb"
+"#;
+
+    #[test]
+    fn parses_the_shared_format() {
+        let c = DataConfig::from_str(RECON).unwrap();
+        let r = &c.datasets["recon"];
+        assert_eq!(r.end_slack, 3);
+        assert_eq!(r.image_kind, ImageKind::Rgb);
+        assert_eq!(r.spacings(), vec![1, 2]);
+    }
+
+    #[test]
+    fn unknown_field_is_named() {
+        let bad = RECON.replace("end_slack = 3", "end_slak = 3");
+        let e = DataConfig::from_str(&bad).unwrap_err().to_string();
+        assert!(e.contains("end_slak"), "{e}");
+    }
+
+    #[test]
+    fn invalid_rates_name_dataset_and_field() {
+        let bad = RECON.replace("min_rate_hz = 2.0", "min_rate_hz = 5.0");
+        let e = DataConfig::from_str(&bad).unwrap_err().to_string();
+        assert!(e.contains("recon") && e.contains("min_rate_hz"), "{e}");
+        let bad = RECON.replace("image_kind = \"rgb\"", "image_kind = \"ir\"");
+        assert!(DataConfig::from_str(&bad).is_err());
+    }
+
+    #[test]
+    fn spacing_sets_of_the_papers_rates() {
+        let ds = |p: f64, m: f64| DatasetConfig {
+            data_folder: "x".into(),
+            split_folder: "y".into(),
+            processed_rate_hz: p,
+            min_rate_hz: m,
+            metric_waypoint_spacing: 0.1,
+            end_slack: 0,
+            image_kind: ImageKind::Rgb,
+        };
+        // 12 Hz down to 2 Hz: 12/6 = 2 is in, 12/7 ≈ 1.71 is out.
+        assert_eq!(ds(12.0, 2.0).spacings(), vec![1, 2, 3, 4, 5, 6]);
+        // GoStanford 3 Hz down to 1.5 Hz.
+        assert_eq!(ds(3.0, 1.5).spacings(), vec![1, 2]);
+        assert_eq!(ds(4.0, 4.0).spacings(), vec![1]);
+        // 10 Hz to 3.3 Hz: 10/3 = 3.33 ≥ 3.3 in, 10/4 out.
+        assert_eq!(ds(10.0, 3.3).spacings(), vec![1, 2, 3]);
+    }
+
+    #[test]
+    fn sample_config_defaults_and_partial_toml() {
+        let c: SampleConfig = toml::from_str("step_size = \"dataset_constant\"").unwrap();
+        assert_eq!(c.step_size, StepSizeMode::DatasetConstant);
+        assert_eq!(
+            (c.context, c.horizon, c.max_goal, c.max_action_goal),
+            (5, 5, 20, 10)
+        );
+        assert_eq!(c.min_frames(3), 13);
+        assert!(toml::from_str::<SampleConfig>("horizn = 3").is_err());
+        let bad = SampleConfig {
+            min_goal: 0,
+            ..SampleConfig::default()
+        };
+        assert!(bad.validate().is_err());
+    }
+}

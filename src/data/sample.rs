@@ -1,0 +1,619 @@
+//! VISTA's training samples: which frames, which labels, normalized by which step size φ.
+//!
+//! For current frame t, spacing s (frames between consecutive observations/waypoints) and goal
+//! offset g (in steps of s), with context k and horizon ℓ:
+//! - observation frames t−(k−1)s … t, oldest first;
+//! - waypoints: poses at t+s … t+ℓs in the robot frame at t, `[x/φ, y/φ, cos Δyaw, sin Δyaw]`;
+//! - action history (paper §4, H_t = {a_{t−k+1} … a_{t−1}}): the k−1 displacements between
+//!   consecutive observation frames, each in the frame of its start, same four numbers; oldest
+//!   first, so `history[j]` goes from `obs_frames[j]` to `obs_frames[j+1]`;
+//! - goal frame t+g·s; distance label ‖p_t − p_goal‖/φ; action mask when g ≤ max_action_goal.
+//!
+//! Frames past either end are clamped (end padding repeats the last pose, start padding the
+//! first), so any (t, s, g) has defined labels; the index only offers candidates that need no
+//! padding: (k−1)s ≤ t < T − end_slack − ℓs (ViNT's range), goals ≤ T−1.
+
+use std::path::{Path, PathBuf};
+
+use serde::Serialize;
+
+use super::config::{BadTrajectoryPolicy, DataConfig, DatasetConfig, SampleConfig, StepSizeMode};
+use super::split::{self, Split};
+use super::trajectory::{self, Problem, ProblemKind, Trajectory};
+use crate::geometry::{distance, to_local};
+use crate::rng::SplitMix64;
+
+/// One training sample: frame indices, image paths and labels. No tensors.
+/// Field order is the JSON order of `vista-data sample --json`; keep it stable.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct Sample {
+    pub dataset: String,
+    pub traj: String,
+    pub time: usize,
+    pub spacing: usize,
+    /// Effective control rate: processed rate / s.
+    pub rate_hz: f64,
+    pub goal_offset: usize,
+    pub goal_frame: usize,
+    pub obs_frames: Vec<usize>,
+    /// ℓ × [x/φ, y/φ, cos Δyaw, sin Δyaw] in the robot frame at t.
+    pub waypoints: Vec<[f32; 4]>,
+    /// (k−1) × [dx/φ, dy/φ, cos Δyaw, sin Δyaw], oldest first.
+    pub history: Vec<[f32; 4]>,
+    /// Goal position in the robot frame at t, /φ.
+    pub goal_position: [f32; 2],
+    /// ‖p_t − p_goal‖/φ (the paper's normalized metric distance).
+    pub distance: f32,
+    pub action_mask: bool,
+    /// Step size φ in metres, after the stopped-robot guard.
+    pub phi: f64,
+    /// True when the raw φ was below `min_step_size` and was raised to it.
+    pub phi_guarded: bool,
+    /// True when some frame fell outside the trajectory and was clamped to its ends.
+    pub padded: bool,
+    pub obs_images: Vec<PathBuf>,
+    pub goal_image: PathBuf,
+}
+
+impl Sample {
+    /// The horizontally mirrored sample (for flip augmentation, with mirrored images): y and
+    /// every heading change change sign.
+    pub fn mirrored(&self) -> Sample {
+        let flip = |v: &[f32; 4]| [v[0], -v[1], v[2], -v[3]];
+        Sample {
+            waypoints: self.waypoints.iter().map(flip).collect(),
+            history: self.history.iter().map(flip).collect(),
+            goal_position: [self.goal_position[0], -self.goal_position[1]],
+            ..self.clone()
+        }
+    }
+}
+
+/// The labels alone, from poses; what [`Sample`] wraps with names and paths.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Labels {
+    pub obs_frames: Vec<usize>,
+    pub goal_frame: usize,
+    pub waypoints: Vec<[f32; 4]>,
+    pub history: Vec<[f32; 4]>,
+    pub goal_position: [f32; 2],
+    pub distance: f32,
+    pub action_mask: bool,
+    pub padded: bool,
+}
+
+/// Mean distance between frames `s` apart over the whole trajectory, all start frames
+/// (the paper's per-trajectory step size); 0 when the trajectory is shorter than s+1 frames.
+pub fn trajectory_step_size(positions: &[[f64; 2]], s: usize) -> f64 {
+    if s == 0 || positions.len() <= s {
+        return 0.0;
+    }
+    let n = positions.len() - s;
+    (0..n)
+        .map(|i| distance(positions[i], positions[i + s]))
+        .sum::<f64>()
+        / n as f64
+}
+
+/// Mean spacing of the sample's own ℓ waypoints, starting from p_t (MetricNet's step size).
+pub fn waypoint_step_size(positions: &[[f64; 2]], t: usize, s: usize, horizon: usize) -> f64 {
+    let f = |i: usize| clamp_frame(positions.len(), (t + i * s) as isize).0;
+    (1..=horizon)
+        .map(|i| distance(positions[f(i - 1)], positions[f(i)]))
+        .sum::<f64>()
+        / horizon as f64
+}
+
+/// φ before the guard, by mode. `traj_phi` is [`trajectory_step_size`] for this s.
+pub fn raw_step_size(
+    mode: StepSizeMode,
+    positions: &[[f64; 2]],
+    t: usize,
+    s: usize,
+    horizon: usize,
+    traj_phi: f64,
+    metric_waypoint_spacing: f64,
+) -> f64 {
+    match mode {
+        StepSizeMode::Trajectory => traj_phi,
+        StepSizeMode::Waypoints => waypoint_step_size(positions, t, s, horizon),
+        StepSizeMode::DatasetConstant => metric_waypoint_spacing * s as f64,
+    }
+}
+
+/// The stopped-robot guard: φ = max(raw, min_step_size); the flag says whether it acted.
+pub fn guard_step_size(raw: f64, min_step_size: f64) -> (f64, bool) {
+    if raw < min_step_size || !raw.is_finite() {
+        (min_step_size, true)
+    } else {
+        (raw, false)
+    }
+}
+
+fn clamp_frame(len: usize, i: isize) -> (usize, bool) {
+    let last = len as isize - 1;
+    let c = i.clamp(0, last);
+    (c as usize, c != i)
+}
+
+/// Labels for (t, s, g) given φ (metres). `positions`/`yaws` must be non-empty and equally long;
+/// `t` must be a frame of the trajectory.
+pub fn labels(
+    positions: &[[f64; 2]],
+    yaws: &[f64],
+    t: usize,
+    s: usize,
+    g: usize,
+    phi: f64,
+    cfg: &SampleConfig,
+) -> Labels {
+    let n = positions.len();
+    let mut padded = false;
+    let mut frame = |i: isize| {
+        let (f, p) = clamp_frame(n, i);
+        padded |= p;
+        f
+    };
+    let (t_i, s_i) = (t as isize, s as isize);
+    let k = cfg.context as isize;
+    let obs_frames: Vec<usize> = (0..k).map(|j| frame(t_i - (k - 1 - j) * s_i)).collect();
+    let way_frames: Vec<usize> = (1..=cfg.horizon as isize)
+        .map(|i| frame(t_i + i * s_i))
+        .collect();
+    let goal_frame = frame(t_i + g as isize * s_i);
+
+    let inv = 1.0 / phi;
+    let step = |from: usize, to: usize| -> [f32; 4] {
+        let d = to_local(positions[from], yaws[from], positions[to]);
+        let dyaw = yaws[to] - yaws[from];
+        [
+            (d[0] * inv) as f32,
+            (d[1] * inv) as f32,
+            dyaw.cos() as f32,
+            dyaw.sin() as f32,
+        ]
+    };
+    let waypoints = way_frames.iter().map(|&f| step(t, f)).collect();
+    let history = obs_frames.windows(2).map(|w| step(w[0], w[1])).collect();
+    let gl = to_local(positions[t], yaws[t], positions[goal_frame]);
+    Labels {
+        obs_frames,
+        goal_frame,
+        waypoints,
+        history,
+        goal_position: [(gl[0] * inv) as f32, (gl[1] * inv) as f32],
+        distance: (distance(positions[t], positions[goal_frame]) * inv) as f32,
+        action_mask: g <= cfg.max_action_goal,
+        padded,
+    }
+}
+
+/// A trajectory in the index, with its per-spacing step sizes precomputed.
+#[derive(Debug, Clone)]
+pub struct IndexedTraj {
+    pub dataset: usize,
+    pub traj: Trajectory,
+    /// `trajectory_step_size` for s = 1 ..= the dataset's largest spacing (index s−1).
+    pub step_sizes: Vec<f64>,
+}
+
+/// A current frame with the largest spacing usable there (all of 1 ..= max_spacing are).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct Anchor {
+    pub traj: u32,
+    pub time: u32,
+    pub max_spacing: u16,
+}
+
+/// A fully specified sample: trajectory (index into the index's list), t, s, g.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize)]
+pub struct SampleKey {
+    pub traj: usize,
+    pub time: usize,
+    pub spacing: usize,
+    pub goal_offset: usize,
+}
+
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+pub enum SampleError {
+    #[error("no dataset '{0}' in the index")]
+    UnknownDataset(String),
+    #[error("no trajectory '{traj}' in dataset '{dataset}'")]
+    UnknownTrajectory { dataset: String, traj: String },
+    #[error("{what} = {value} is out of range for {dataset}/{traj}: {why}")]
+    OutOfRange {
+        dataset: String,
+        traj: String,
+        what: &'static str,
+        value: usize,
+        why: String,
+    },
+}
+
+/// Every (trajectory, current frame) that admits at least one spacing, with the draws of s and g
+/// that make an epoch. Built once; cheap to share between loader threads.
+#[derive(Debug, Clone)]
+pub struct SampleIndex {
+    cfg: SampleConfig,
+    datasets: Vec<(String, DatasetConfig)>,
+    trajs: Vec<IndexedTraj>,
+    anchors: Vec<Anchor>,
+}
+
+impl SampleIndex {
+    /// Index already-loaded trajectories, grouped by dataset. Trajectories too short for one
+    /// sample stay listed (for `sample_at`) but contribute no anchors.
+    pub fn new(
+        cfg: SampleConfig,
+        datasets: Vec<(String, DatasetConfig, Vec<Trajectory>)>,
+    ) -> Result<SampleIndex, String> {
+        cfg.validate()?;
+        let mut index = SampleIndex {
+            cfg,
+            datasets: Vec::new(),
+            trajs: Vec::new(),
+            anchors: Vec::new(),
+        };
+        for (name, ds, trajs) in datasets {
+            ds.validate()
+                .map_err(|m| format!("dataset '{name}': {m}"))?;
+            let d = index.datasets.len();
+            let max_s = ds.max_spacing();
+            for traj in trajs {
+                if traj.positions.len() != traj.yaws.len() || traj.is_empty() {
+                    return Err(format!(
+                        "{}: {} positions but {} yaws",
+                        traj.dir.display(),
+                        traj.positions.len(),
+                        traj.yaws.len()
+                    ));
+                }
+                let step_sizes = (1..=max_s)
+                    .map(|s| trajectory_step_size(&traj.positions, s))
+                    .collect();
+                let ti = index.trajs.len() as u32;
+                let (k, l, n) = (index.cfg.context, index.cfg.horizon, traj.len());
+                for t in 0..n {
+                    let by_context = if k > 1 { t / (k - 1) } else { max_s };
+                    // t + ℓs < T − end_slack  ⇔  s ≤ (T − end_slack − 1 − t) / ℓ
+                    let room =
+                        (n as isize - ds.end_slack as isize - 1 - t as isize).max(0) as usize;
+                    let s = max_s.min(by_context).min(room / l);
+                    if s >= 1 {
+                        index.anchors.push(Anchor {
+                            traj: ti,
+                            time: t as u32,
+                            max_spacing: s as u16,
+                        });
+                    }
+                }
+                index.trajs.push(IndexedTraj {
+                    dataset: d,
+                    traj,
+                    step_sizes,
+                });
+            }
+            index.datasets.push((name, ds));
+        }
+        Ok(index)
+    }
+
+    /// Load the datasets of a data config (`split` picks the trajectory names) and index them.
+    /// Bad trajectories are skipped and returned, or refused, as `cfg.bad_trajectory` says;
+    /// a trajectory too short for one sample is always just skipped (and returned).
+    pub fn build(
+        root: &Path,
+        data: &DataConfig,
+        cfg: &SampleConfig,
+        split: Split,
+    ) -> anyhow::Result<(SampleIndex, Vec<Problem>)> {
+        use rayon::prelude::*;
+        cfg.validate().map_err(anyhow::Error::msg)?;
+        let mut groups = Vec::new();
+        let mut skipped = Vec::new();
+        for (name, ds) in &data.datasets {
+            let names = split::trajectory_names(root, ds, split)
+                .map_err(|e| anyhow::anyhow!("dataset '{name}': {e}"))?;
+            let folder = root.join(&ds.data_folder);
+            let loaded: Vec<_> = names
+                .par_iter()
+                .map(|n| trajectory::inspect(&folder.join(n)))
+                .collect();
+            let mut good = Vec::new();
+            for (traj, problems) in loaded {
+                match traj {
+                    Some(t) if problems.is_empty() => {
+                        if t.len() < cfg.min_frames(ds.end_slack) {
+                            skipped.push(too_short(&t, cfg, ds));
+                        } else {
+                            good.push(t);
+                        }
+                    }
+                    _ => skipped.extend(problems),
+                }
+            }
+            groups.push((name.clone(), ds.clone(), good));
+        }
+        let fatal: Vec<&Problem> = skipped
+            .iter()
+            .filter(|p| p.kind != ProblemKind::TooShort)
+            .collect();
+        if cfg.bad_trajectory == BadTrajectoryPolicy::Fail && !fatal.is_empty() {
+            let lines: Vec<String> = fatal.iter().map(|p| p.to_string()).collect();
+            anyhow::bail!(
+                "{} bad trajectories (bad_trajectory = \"fail\"):\n{}",
+                fatal.len(),
+                lines.join("\n")
+            );
+        }
+        let index = SampleIndex::new(cfg.clone(), groups).map_err(anyhow::Error::msg)?;
+        Ok((index, skipped))
+    }
+
+    pub fn config(&self) -> &SampleConfig {
+        &self.cfg
+    }
+
+    /// Number of anchors: one epoch visits each once.
+    pub fn len(&self) -> usize {
+        self.anchors.len()
+    }
+
+    pub fn is_empty(&self) -> bool {
+        self.anchors.is_empty()
+    }
+
+    pub fn anchor(&self, i: usize) -> Anchor {
+        self.anchors[i]
+    }
+
+    pub fn trajectories(&self) -> &[IndexedTraj] {
+        &self.trajs
+    }
+
+    pub fn dataset(&self, d: usize) -> (&str, &DatasetConfig) {
+        let (n, c) = &self.datasets[d];
+        (n, c)
+    }
+
+    /// Index of a trajectory by dataset and folder name.
+    pub fn find(&self, dataset: &str, traj: &str) -> Result<usize, SampleError> {
+        let d = self
+            .datasets
+            .iter()
+            .position(|(n, _)| n == dataset)
+            .ok_or_else(|| SampleError::UnknownDataset(dataset.to_owned()))?;
+        self.trajs
+            .iter()
+            .position(|t| t.dataset == d && t.traj.name == traj)
+            .ok_or_else(|| SampleError::UnknownTrajectory {
+                dataset: dataset.to_owned(),
+                traj: traj.to_owned(),
+            })
+    }
+
+    /// Largest goal offset inside the trajectory for (t, s), capped by `max_goal`.
+    pub fn max_goal_offset(&self, traj: usize, time: usize, spacing: usize) -> usize {
+        let n = self.trajs[traj].traj.len();
+        self.cfg
+            .max_goal
+            .min(n.saturating_sub(1 + time) / spacing.max(1))
+    }
+
+    /// The seeded draw for sample `i` of `epoch`: s uniform over the anchor's spacings, then g
+    /// uniform over [min_goal, max_goal] within the trajectory. The stream is
+    /// `SplitMix64::derive(seed, &[epoch, i])`: first `below(max_spacing)`, then `below(#goals)`,
+    /// so any worker computes any sample alone.
+    pub fn draw(&self, seed: u64, epoch: u64, i: usize) -> SampleKey {
+        let a = self.anchors[i];
+        let mut rng = SplitMix64::derive(seed, &[epoch, i as u64]);
+        let spacing = 1 + rng.below(a.max_spacing as u64) as usize;
+        let (traj, time) = (a.traj as usize, a.time as usize);
+        let hi = self.max_goal_offset(traj, time, spacing);
+        let lo = self.cfg.min_goal.min(hi);
+        let goal_offset = lo + rng.below((hi - lo + 1) as u64) as usize;
+        SampleKey {
+            traj,
+            time,
+            spacing,
+            goal_offset,
+        }
+    }
+
+    /// A permutation of 0..len() for `epoch` (Fisher–Yates on its own stream).
+    pub fn epoch_order(&self, seed: u64, epoch: u64) -> Vec<usize> {
+        let mut order: Vec<usize> = (0..self.len()).collect();
+        SplitMix64::derive(seed, &[epoch, u64::MAX]).shuffle(&mut order);
+        order
+    }
+
+    /// The key for anchor `i` with an explicit spacing and goal offset, checked against the
+    /// anchor's ranges.
+    pub fn key(
+        &self,
+        i: usize,
+        spacing: usize,
+        goal_offset: usize,
+    ) -> Result<SampleKey, SampleError> {
+        let a = self.anchors[i];
+        let (traj, time) = (a.traj as usize, a.time as usize);
+        if spacing < 1 || spacing > a.max_spacing as usize {
+            return Err(self.range_err(
+                traj,
+                "spacing",
+                spacing,
+                format!("anchor {i} allows 1..={}", a.max_spacing),
+            ));
+        }
+        let hi = self.max_goal_offset(traj, time, spacing);
+        if goal_offset < self.cfg.min_goal.min(hi) || goal_offset > hi {
+            return Err(self.range_err(
+                traj,
+                "goal",
+                goal_offset,
+                format!("goals {}..={hi} fit", self.cfg.min_goal),
+            ));
+        }
+        Ok(SampleKey {
+            traj,
+            time,
+            spacing,
+            goal_offset,
+        })
+    }
+
+    fn range_err(&self, traj: usize, what: &'static str, value: usize, why: String) -> SampleError {
+        let t = &self.trajs[traj];
+        SampleError::OutOfRange {
+            dataset: self.datasets[t.dataset].0.clone(),
+            traj: t.traj.name.clone(),
+            what,
+            value,
+            why,
+        }
+    }
+
+    /// Build the sample of a key. Any t inside the trajectory, s ≥ 1 and g ≥ 1 is accepted;
+    /// frames past the ends are clamped and `padded` is set.
+    pub fn get(&self, key: &SampleKey) -> Result<Sample, SampleError> {
+        let it = self
+            .trajs
+            .get(key.traj)
+            .ok_or_else(|| SampleError::UnknownTrajectory {
+                dataset: "?".into(),
+                traj: format!("#{}", key.traj),
+            })?;
+        let tr = &it.traj;
+        if key.time >= tr.len() {
+            return Err(self.range_err(
+                key.traj,
+                "time",
+                key.time,
+                format!("the trajectory has {} frames", tr.len()),
+            ));
+        }
+        if key.spacing == 0 {
+            return Err(self.range_err(key.traj, "spacing", 0, "must be ≥ 1".into()));
+        }
+        if key.goal_offset == 0 {
+            return Err(self.range_err(
+                key.traj,
+                "goal",
+                0,
+                "must be ≥ 1 (no negative goals)".into(),
+            ));
+        }
+        let (name, ds) = &self.datasets[it.dataset];
+        let traj_phi = match it.step_sizes.get(key.spacing - 1) {
+            Some(&p) => p,
+            None => trajectory_step_size(&tr.positions, key.spacing),
+        };
+        let raw = raw_step_size(
+            self.cfg.step_size,
+            &tr.positions,
+            key.time,
+            key.spacing,
+            self.cfg.horizon,
+            traj_phi,
+            ds.metric_waypoint_spacing,
+        );
+        let (phi, phi_guarded) = guard_step_size(raw, self.cfg.min_step_size);
+        let l = labels(
+            &tr.positions,
+            &tr.yaws,
+            key.time,
+            key.spacing,
+            key.goal_offset,
+            phi,
+            &self.cfg,
+        );
+        Ok(Sample {
+            dataset: name.clone(),
+            traj: tr.name.clone(),
+            time: key.time,
+            spacing: key.spacing,
+            rate_hz: ds.rate_hz(key.spacing),
+            goal_offset: key.goal_offset,
+            goal_frame: l.goal_frame,
+            obs_images: l.obs_frames.iter().map(|&f| tr.image_path(f)).collect(),
+            goal_image: tr.image_path(l.goal_frame),
+            obs_frames: l.obs_frames,
+            waypoints: l.waypoints,
+            history: l.history,
+            goal_position: l.goal_position,
+            distance: l.distance,
+            action_mask: l.action_mask,
+            phi,
+            phi_guarded,
+            padded: l.padded,
+        })
+    }
+
+    /// The sample of a named trajectory at (t, s, g).
+    pub fn sample_at(
+        &self,
+        dataset: &str,
+        traj: &str,
+        time: usize,
+        spacing: usize,
+        goal_offset: usize,
+    ) -> Result<Sample, SampleError> {
+        let traj = self.find(dataset, traj)?;
+        self.get(&SampleKey {
+            traj,
+            time,
+            spacing,
+            goal_offset,
+        })
+    }
+}
+
+fn too_short(t: &Trajectory, cfg: &SampleConfig, ds: &DatasetConfig) -> Problem {
+    Problem::new(
+        ProblemKind::TooShort,
+        &t.dir,
+        format!(
+            "{} frames, one sample needs {} (context {} + horizon {} + end_slack {} + 1)",
+            t.len(),
+            cfg.min_frames(ds.end_slack),
+            cfg.context - 1,
+            cfg.horizon,
+            ds.end_slack
+        ),
+    )
+}
+
+/// The too-short check as a problem (None when long enough), for `check`.
+pub fn too_short_problem(
+    t: &Trajectory,
+    cfg: &SampleConfig,
+    ds: &DatasetConfig,
+) -> Option<Problem> {
+    (t.len() < cfg.min_frames(ds.end_slack)).then(|| too_short(t, cfg, ds))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn clamping() {
+        assert_eq!(clamp_frame(5, -2), (0, true));
+        assert_eq!(clamp_frame(5, 4), (4, false));
+        assert_eq!(clamp_frame(5, 9), (4, true));
+    }
+
+    #[test]
+    fn step_sizes_by_hand() {
+        // Points 0, 1, 3, 6 on the x axis: s=1 gaps 1, 2, 3 → mean 2; s=2 gaps 3, 5 → mean 4.
+        let p = [[0.0, 0.0], [1.0, 0.0], [3.0, 0.0], [6.0, 0.0]];
+        assert_eq!(trajectory_step_size(&p, 1), 2.0);
+        assert_eq!(trajectory_step_size(&p, 2), 4.0);
+        assert_eq!(trajectory_step_size(&p, 4), 0.0);
+        // Waypoints of t=0, s=1, ℓ=2: 1 and 2 → 1.5; ℓ=5 pads with the last pose: (1+2+3+0+0)/5.
+        assert_eq!(waypoint_step_size(&p, 0, 1, 2), 1.5);
+        assert_eq!(waypoint_step_size(&p, 0, 1, 5), 1.2);
+        assert_eq!(guard_step_size(0.0, 0.01), (0.01, true));
+        assert_eq!(guard_step_size(0.5, 0.01), (0.5, false));
+    }
+}

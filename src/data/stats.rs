@@ -1,0 +1,201 @@
+//! `vista-data stats`: per dataset the amount of data, its step sizes at every spacing of the
+//! multi-rate set, and mean speed on straight vs curved sections (the paper's supplementary
+//! analysis: Savitzky–Golay window 11 order 3, curved = curvature above the 75th percentile).
+
+use std::path::Path;
+
+use rayon::prelude::*;
+use serde::Serialize;
+
+use super::config::{DataConfig, DatasetConfig};
+use super::split::{self, Split};
+use super::trajectory::Trajectory;
+use crate::geometry::{curvature, distance, percentile, savgol_path};
+
+pub const SAVGOL_WINDOW: usize = 11;
+pub const SAVGOL_ORDER: usize = 3;
+pub const CURVED_PERCENTILE: f64 = 75.0;
+
+#[derive(Debug, Clone, Serialize)]
+pub struct SpacingStats {
+    pub spacing: usize,
+    pub rate_hz: f64,
+    /// Mean distance between frames `spacing` apart, pooled over all trajectories (metres).
+    pub mean_step_m: Option<f64>,
+}
+
+#[derive(Debug, Clone, Serialize)]
+pub struct DatasetStats {
+    pub dataset: String,
+    pub trajectories: usize,
+    /// Folders left out because `check` would call them bad.
+    pub skipped: usize,
+    pub frames: usize,
+    /// frames / processed rate.
+    pub hours: f64,
+    pub processed_rate_hz: f64,
+    /// The multi-rate set with its step sizes; spacing 1 is the processed rate.
+    pub spacings: Vec<SpacingStats>,
+    /// Curvature (1/m) above which a point counts as curved.
+    pub curvature_threshold: Option<f64>,
+    pub speed_straight_mps: Option<f64>,
+    pub speed_curved_mps: Option<f64>,
+    /// Points that entered the speed/curvature analysis (trajectories ≥ 11 frames, moving).
+    pub analysed_points: usize,
+}
+
+/// Per-point (|curvature|, speed m/s) of one trajectory after smoothing; points without a
+/// direction (stopped) are left out. None when shorter than the smoothing window.
+pub fn curvature_speed(t: &Trajectory, rate_hz: f64) -> Option<Vec<(f64, f64)>> {
+    let p = savgol_path(&t.positions, SAVGOL_WINDOW, SAVGOL_ORDER)?;
+    let k = curvature(&p);
+    let n = p.len();
+    let speed = |i: usize| {
+        let (a, b) = (i.saturating_sub(1), (i + 1).min(n - 1));
+        distance(p[a], p[b]) / (b - a) as f64 * rate_hz
+    };
+    Some(
+        (0..n)
+            .filter(|&i| k[i].is_finite())
+            .map(|i| (k[i].abs(), speed(i)))
+            .collect(),
+    )
+}
+
+pub fn dataset_stats(
+    name: &str,
+    ds: &DatasetConfig,
+    trajs: &[Trajectory],
+    skipped: usize,
+) -> DatasetStats {
+    let frames: usize = trajs.iter().map(Trajectory::len).sum();
+    let spacings = ds
+        .spacings()
+        .into_iter()
+        .map(|s| {
+            let (sum, count) = trajs.iter().fold((0.0, 0usize), |(sum, c), t| {
+                let p = &t.positions;
+                let n = p.len().saturating_sub(s);
+                (
+                    sum + (0..n).map(|i| distance(p[i], p[i + s])).sum::<f64>(),
+                    c + n,
+                )
+            });
+            SpacingStats {
+                spacing: s,
+                rate_hz: ds.rate_hz(s),
+                mean_step_m: (count > 0).then(|| sum / count as f64),
+            }
+        })
+        .collect();
+    let points: Vec<(f64, f64)> = trajs
+        .par_iter()
+        .filter_map(|t| curvature_speed(t, ds.processed_rate_hz))
+        .flatten()
+        .collect();
+    let ks: Vec<f64> = points.iter().map(|p| p.0).collect();
+    let threshold = percentile(&ks, CURVED_PERCENTILE);
+    let mean = |curved: bool| {
+        let thr = threshold?;
+        let v: Vec<f64> = points
+            .iter()
+            .filter(|p| (p.0 > thr) == curved)
+            .map(|p| p.1)
+            .collect();
+        (!v.is_empty()).then(|| v.iter().sum::<f64>() / v.len() as f64)
+    };
+    DatasetStats {
+        dataset: name.to_owned(),
+        trajectories: trajs.len(),
+        skipped,
+        frames,
+        hours: frames as f64 / ds.processed_rate_hz / 3600.0,
+        processed_rate_hz: ds.processed_rate_hz,
+        spacings,
+        curvature_threshold: threshold,
+        speed_straight_mps: mean(false),
+        speed_curved_mps: mean(true),
+        analysed_points: points.len(),
+    }
+}
+
+/// Stats of every dataset of a config over all its trajectory folders (bad ones skipped).
+pub fn collect(root: &Path, data: &DataConfig) -> anyhow::Result<Vec<DatasetStats>> {
+    let mut out = Vec::new();
+    for (name, ds) in &data.datasets {
+        let names = split::trajectory_names(root, ds, Split::All)
+            .map_err(|e| anyhow::anyhow!("dataset '{name}': {e}"))?;
+        let folder = root.join(&ds.data_folder);
+        let loaded: Vec<_> = names
+            .par_iter()
+            .map(|n| Trajectory::load(&folder.join(n)))
+            .collect();
+        let skipped = loaded.iter().filter(|r| r.is_err()).count();
+        let trajs: Vec<Trajectory> = loaded.into_iter().filter_map(Result::ok).collect();
+        out.push(dataset_stats(name, ds, &trajs, skipped));
+    }
+    Ok(out)
+}
+
+/// The human-readable table.
+pub fn table(stats: &[DatasetStats]) -> String {
+    let f = |x: Option<f64>, d: usize| x.map_or("-".to_string(), |v| format!("{v:.d$}"));
+    let mut s = format!(
+        "{:<14} {:>6} {:>8} {:>8} {:>6}  {:<30} {:>9} {:>9}\n",
+        "dataset",
+        "trajs",
+        "frames",
+        "hours",
+        "Hz",
+        "step size (m) by spacing@Hz",
+        "v_str m/s",
+        "v_cur m/s"
+    );
+    for d in stats {
+        let steps: Vec<String> = d
+            .spacings
+            .iter()
+            .map(|p| format!("{}@{:.3}:{}", p.spacing, p.rate_hz, f(p.mean_step_m, 3)))
+            .collect();
+        s.push_str(&format!(
+            "{:<14} {:>6} {:>8} {:>8.3} {:>6.2}  {:<30} {:>9} {:>9}\n",
+            d.dataset,
+            d.trajectories,
+            d.frames,
+            d.hours,
+            d.processed_rate_hz,
+            steps.join(" "),
+            f(d.speed_straight_mps, 3),
+            f(d.speed_curved_mps, 3)
+        ));
+        if d.skipped > 0 {
+            s.push_str(&format!(
+                "{:<14} ({} bad folders skipped; see `vista-data check`)\n",
+                "", d.skipped
+            ));
+        }
+    }
+    s
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn straight_line_speed() {
+        // 0.1 m per frame at 4 Hz = 0.4 m/s; a cubic fit keeps a line exactly.
+        let t = Trajectory {
+            name: "l".into(),
+            dir: "l".into(),
+            positions: (0..15).map(|i| [0.1 * i as f64, 0.0]).collect(),
+            yaws: vec![0.0; 15],
+            image_ext: "jpg".into(),
+        };
+        let cs = curvature_speed(&t, 4.0).unwrap();
+        assert_eq!(cs.len(), 15);
+        for (k, v) in cs {
+            assert!(k.abs() < 1e-9 && (v - 0.4).abs() < 1e-9, "{k} {v}");
+        }
+    }
+}

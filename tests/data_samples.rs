@@ -1,0 +1,376 @@
+//! Samples of the fixture trajectories (written by tools/make_traj_fixtures.py with numpy and
+//! pickle) against labels computed by hand. Every expected number below is derived in the
+//! comment next to it from the trajectory's definition in the fixture script, not from the code.
+
+use std::f64::consts::FRAC_PI_2;
+use std::path::{Path, PathBuf};
+
+use vista::data::config::{DataConfig, SampleConfig, StepSizeMode};
+use vista::data::sample::{Sample, SampleIndex};
+use vista::data::{Split, Trajectory};
+
+fn root() -> PathBuf {
+    Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/fixtures/traj")
+}
+
+fn good_only() -> DataConfig {
+    let mut c = DataConfig::from_file(&root().join("data_config.toml")).unwrap();
+    c.datasets.retain(|n, _| n == "good");
+    c
+}
+
+fn index(mode: StepSizeMode) -> SampleIndex {
+    let cfg = SampleConfig {
+        step_size: mode,
+        ..SampleConfig::default()
+    };
+    let (index, skipped) = SampleIndex::build(&root(), &good_only(), &cfg, Split::All).unwrap();
+    assert!(skipped.is_empty(), "{skipped:?}");
+    index
+}
+
+const TOL: f32 = 1e-5;
+
+fn assert_rows(got: &[[f32; 4]], want: &[[f64; 4]], what: &str) {
+    assert_eq!(got.len(), want.len(), "{what}: length");
+    for (i, (g, w)) in got.iter().zip(want).enumerate() {
+        for c in 0..4 {
+            assert!(
+                (g[c] - w[c] as f32).abs() <= TOL * (1.0 + w[c].abs() as f32),
+                "{what}[{i}][{c}]: got {g:?}, want {w:?}"
+            );
+        }
+    }
+}
+
+fn close(a: f64, b: f64) -> bool {
+    (a - b).abs() <= 1e-5 * (1.0 + b.abs())
+}
+
+#[test]
+fn yaw_column_and_float32_are_read() {
+    // straight_fast: float32, yaw stored as [T, 1] = π/2 (as f32: 1.5707963705062866).
+    let t = Trajectory::load(&root().join("good/straight_fast")).unwrap();
+    assert_eq!(t.len(), 24);
+    assert_eq!(t.yaws.len(), 24);
+    assert_eq!(t.yaws[5], FRAC_PI_2 as f32 as f64);
+    // Row 10 is (10 · 0.3 · cos(π/2), 10 · 0.3 · sin(π/2)) = (≈2e-16, 3) rounded to f32.
+    assert!(t.positions[10][0].abs() < 1e-12);
+    assert_eq!(t.positions[10][1], (0.3f64 * 10.0) as f32 as f64);
+    // stopped: float64 yaw [T, 1] = 0.3, float32 positions (1, 2).
+    let s = Trajectory::load(&root().join("good/stopped")).unwrap();
+    assert_eq!(s.yaws, vec![0.3; 12]);
+    assert_eq!(s.positions, vec![[1.0, 2.0]; 12]);
+}
+
+#[test]
+fn turn_90_degrees_before_the_corner() {
+    // turn90: p_i = (0.2 i, 0), yaw 0 for i ≤ 9; p_i = (1.8, 0.2 (i − 9)), yaw π/2 for i ≥ 10.
+    // Every consecutive step is 0.2 m (9→10 included), so φ(s=1) = 0.2.
+    let s = index(StepSizeMode::Trajectory)
+        .sample_at("good", "turn90", 7, 1, 5)
+        .unwrap();
+    assert!(close(s.phi, 0.2));
+    assert_eq!(s.obs_frames, vec![3, 4, 5, 6, 7]);
+    // History 3→4 … 6→7: (0.2, 0)/0.2 = (1, 0), no turn.
+    assert_rows(&s.history, &[[1.0, 0.0, 1.0, 0.0]; 4], "history");
+    // Waypoints 8…12 relative to p7 = (1.4, 0), robot facing +x (no rotation):
+    // (0.2,0) (0.4,0) (0.4,0.2) (0.4,0.4) (0.4,0.6), /0.2 → (1,0) (2,0) (2,1) (2,2) (2,3);
+    // Δyaw 0, 0, then π/2 → (cos, sin) = (0, 1).
+    assert_rows(
+        &s.waypoints,
+        &[
+            [1.0, 0.0, 1.0, 0.0],
+            [2.0, 0.0, 1.0, 0.0],
+            [2.0, 1.0, 0.0, 1.0],
+            [2.0, 2.0, 0.0, 1.0],
+            [2.0, 3.0, 0.0, 1.0],
+        ],
+        "waypoints",
+    );
+    // Goal g=5 → frame 12 = (1.8, 0.6): ‖(0.4, 0.6)‖ = √0.52, /0.2.
+    assert_eq!(s.goal_frame, 12);
+    assert!(close(s.distance as f64, 0.52f64.sqrt() / 0.2));
+    assert!(close(s.goal_position[0] as f64, 2.0) && close(s.goal_position[1] as f64, 3.0));
+    assert!(s.action_mask && !s.padded && !s.phi_guarded);
+}
+
+#[test]
+fn turn_90_degrees_history_across_the_corner() {
+    // t = 12 (yaw π/2 at (1.8, 0.6)), s = 1, g = 3: obs 8…12.
+    let s = index(StepSizeMode::Trajectory)
+        .sample_at("good", "turn90", 12, 1, 3)
+        .unwrap();
+    assert_eq!(s.obs_frames, vec![8, 9, 10, 11, 12]);
+    // 8→9: east in an east-facing frame: (1, 0), no turn.
+    // 9→10: (0, 0.2) north in the east-facing frame of 9: (0, 1), Δyaw π/2 → (0, 1).
+    // 10→11, 11→12: north in a north-facing frame: R(−π/2)(0, 0.2) = (0.2, 0) → (1, 0).
+    assert_rows(
+        &s.history,
+        &[
+            [1.0, 0.0, 1.0, 0.0],
+            [0.0, 1.0, 0.0, 1.0],
+            [1.0, 0.0, 1.0, 0.0],
+            [1.0, 0.0, 1.0, 0.0],
+        ],
+        "history",
+    );
+    // Waypoints 13…17: world (0, 0.2 j) from p12, robot facing north → (0.2 j, 0) → (j, 0).
+    let want: Vec<[f64; 4]> = (1..=5).map(|j| [j as f64, 0.0, 1.0, 0.0]).collect();
+    assert_rows(&s.waypoints, &want, "waypoints");
+    // Goal frame 15: 0.6 m ahead → 3.
+    assert_eq!(s.goal_frame, 15);
+    assert!(close(s.distance as f64, 3.0));
+}
+
+#[test]
+fn turn_90_degrees_at_spacing_2() {
+    // φ(s=2) over the whole trajectory: pairs (i, i+2) for i = 0…17 (18 pairs); all are 0.4 m
+    // except i = 8: (1.6, 0) → (1.8, 0.2), √0.08. So φ = (17 · 0.4 + √0.08) / 18.
+    let phi = (17.0 * 0.4 + 0.08f64.sqrt()) / 18.0;
+    let s = index(StepSizeMode::Trajectory)
+        .sample_at("good", "turn90", 8, 2, 1)
+        .unwrap();
+    assert!(close(s.phi, phi), "{} vs {phi}", s.phi);
+    assert_eq!(s.obs_frames, vec![0, 2, 4, 6, 8]);
+    assert_eq!(s.rate_hz, 2.0); // 4 Hz / 2
+    let h = 0.4 / phi;
+    assert_rows(&s.history, &[[h, 0.0, 1.0, 0.0]; 4], "history");
+    // Frames 10, 12, …, 18 relative to p8 = (1.6, 0): (0.2, 0.2 + 0.4 m) for m = 0…4.
+    let want: Vec<[f64; 4]> = (0..5)
+        .map(|m| [0.2 / phi, (0.2 + 0.4 * m as f64) / phi, 0.0, 1.0])
+        .collect();
+    assert_rows(&s.waypoints, &want, "waypoints");
+    // g = 1 → frame 10, √0.08 away.
+    assert!(close(s.distance as f64, 0.08f64.sqrt() / phi));
+}
+
+#[test]
+fn straight_line_at_two_speeds() {
+    // straight_slow: 0.1 m/frame east (yaw 0); straight_fast: 0.3 m/frame north (yaw π/2).
+    // t = 10, s = 2, g = 4 (goal frame 18).
+    let idx = index(StepSizeMode::Trajectory);
+    let slow = idx.sample_at("good", "straight_slow", 10, 2, 4).unwrap();
+    let fast = idx.sample_at("good", "straight_fast", 10, 2, 4).unwrap();
+    // Per-trajectory φ(2) = 0.2 and 0.6 m: the normalized labels are identical —
+    // history (1, 0), waypoints (j, 0), distance 8 frames · step / φ = 4.
+    assert!(close(slow.phi, 0.2) && close(fast.phi, 0.6));
+    for s in [&slow, &fast] {
+        assert_eq!(s.obs_frames, vec![2, 4, 6, 8, 10]);
+        assert_rows(&s.history, &[[1.0, 0.0, 1.0, 0.0]; 4], "history");
+        let want: Vec<[f64; 4]> = (1..=5).map(|j| [j as f64, 0.0, 1.0, 0.0]).collect();
+        assert_rows(&s.waypoints, &want, "waypoints");
+        assert!(close(s.distance as f64, 4.0));
+        assert_eq!(s.goal_frame, 18);
+    }
+    // Images follow numeric names: frame 10 is 10.jpg, the goal 18.jpg.
+    assert!(slow.obs_images[4].ends_with("straight_slow/10.jpg"));
+    assert!(slow.goal_image.ends_with("straight_slow/18.jpg"));
+
+    // ViNT's dataset constant: φ = 0.25 · 2 = 0.5 for both, so the labels now carry the speed:
+    // waypoints 0.2 j / 0.5 = 0.4 j (slow) and 0.6 j / 0.5 = 1.2 j (fast);
+    // distances 0.8 / 0.5 = 1.6 and 2.4 / 0.5 = 4.8; history 0.4 and 1.2.
+    let idx = index(StepSizeMode::DatasetConstant);
+    for (name, step, dist) in [("straight_slow", 0.4, 1.6), ("straight_fast", 1.2, 4.8)] {
+        let s = idx.sample_at("good", name, 10, 2, 4).unwrap();
+        assert!(close(s.phi, 0.5));
+        let want: Vec<[f64; 4]> = (1..=5).map(|j| [step * j as f64, 0.0, 1.0, 0.0]).collect();
+        assert_rows(&s.waypoints, &want, name);
+        assert_rows(&s.history, &[[step, 0.0, 1.0, 0.0]; 4], name);
+        assert!(close(s.distance as f64, dist), "{name}: {}", s.distance);
+    }
+}
+
+#[test]
+fn trajectory_ending_inside_the_horizon_is_padded() {
+    // straight_slow has 24 frames (last 23). t = 21, s = 1: waypoint frames 22, 23, 23, 23, 23
+    // (the last pose repeated); g = 5 → frame 26 clamps to 23.
+    let s = index(StepSizeMode::Trajectory)
+        .sample_at("good", "straight_slow", 21, 1, 5)
+        .unwrap();
+    assert!(s.padded);
+    assert_eq!(s.goal_frame, 23);
+    // φ per trajectory = 0.1: x = 0.1/0.1, 0.2/0.1, then 2 repeated; distance 0.2/0.1 = 2.
+    let want = [
+        [1.0, 0.0, 1.0, 0.0],
+        [2.0, 0.0, 1.0, 0.0],
+        [2.0, 0.0, 1.0, 0.0],
+        [2.0, 0.0, 1.0, 0.0],
+        [2.0, 0.0, 1.0, 0.0],
+    ];
+    assert_rows(&s.waypoints, &want, "padded waypoints");
+    assert!(close(s.distance as f64, 2.0));
+    // MetricNet's φ (mean spacing of these waypoints): (0.1 + 0.1 + 0 + 0 + 0) / 5 = 0.04, so
+    // x = 2.5, 5, 5, 5, 5 and distance 0.2 / 0.04 = 5.
+    let s = index(StepSizeMode::Waypoints)
+        .sample_at("good", "straight_slow", 21, 1, 5)
+        .unwrap();
+    assert!(close(s.phi, 0.04), "{}", s.phi);
+    let want: Vec<[f64; 4]> = [2.5, 5.0, 5.0, 5.0, 5.0]
+        .iter()
+        .map(|&x| [x, 0.0, 1.0, 0.0])
+        .collect();
+    assert_rows(&s.waypoints, &want, "waypoint-mode φ");
+    assert!(close(s.distance as f64, 5.0));
+    // Start padding: t = 2, s = 1 → obs frames −2, −1 clamp to 0; the history has zero steps.
+    let s = index(StepSizeMode::Trajectory)
+        .sample_at("good", "straight_slow", 2, 1, 1)
+        .unwrap();
+    assert_eq!(s.obs_frames, vec![0, 0, 0, 1, 2]);
+    assert_rows(
+        &s.history,
+        &[
+            [0.0, 0.0, 1.0, 0.0],
+            [0.0, 0.0, 1.0, 0.0],
+            [1.0, 0.0, 1.0, 0.0],
+            [1.0, 0.0, 1.0, 0.0],
+        ],
+        "start-padded history",
+    );
+}
+
+#[test]
+fn waypoint_mode_in_the_middle_matches_the_step() {
+    // Away from the ends, MetricNet's φ on a uniform line is the step itself: 0.3 · 2 = 0.6.
+    let s = index(StepSizeMode::Waypoints)
+        .sample_at("good", "straight_fast", 10, 2, 4)
+        .unwrap();
+    assert!(close(s.phi, 0.6), "{}", s.phi);
+    assert!(close(s.waypoints[4][0] as f64, 5.0));
+}
+
+#[test]
+fn stopped_robot_is_guarded() {
+    // stopped: p ≡ (1, 2): every φ mode but the dataset constant gives 0 → raised to 0.01 m;
+    // all displacements are 0, so labels are 0 with heading (cos, sin) = (1, 0).
+    for mode in [StepSizeMode::Trajectory, StepSizeMode::Waypoints] {
+        let s = index(mode).sample_at("good", "stopped", 4, 1, 3).unwrap();
+        assert!(s.phi_guarded, "{mode:?}");
+        assert_eq!(s.phi, 0.01);
+        assert_rows(&s.waypoints, &[[0.0, 0.0, 1.0, 0.0]; 5], "waypoints");
+        assert_rows(&s.history, &[[0.0, 0.0, 1.0, 0.0]; 4], "history");
+        assert_eq!(s.distance, 0.0);
+        assert!(s.waypoints.iter().flatten().all(|v| v.is_finite()));
+    }
+    let s = index(StepSizeMode::DatasetConstant)
+        .sample_at("good", "stopped", 4, 1, 3)
+        .unwrap();
+    assert!(!s.phi_guarded && s.phi == 0.25);
+}
+
+#[test]
+fn action_mask_bound() {
+    // max_action_goal = 10: g = 10 is masked in, g = 11 out (turn90 t = 4, s = 1 has room to 15).
+    let idx = index(StepSizeMode::Trajectory);
+    assert!(
+        idx.sample_at("good", "turn90", 4, 1, 10)
+            .unwrap()
+            .action_mask
+    );
+    assert!(
+        !idx.sample_at("good", "turn90", 4, 1, 11)
+            .unwrap()
+            .action_mask
+    );
+}
+
+#[test]
+fn mirrored_sample_flips_left_and_right() {
+    let s = index(StepSizeMode::Trajectory)
+        .sample_at("good", "turn90", 7, 1, 5)
+        .unwrap();
+    let m: Sample = s.mirrored();
+    // The left turn becomes a right turn: (2, 3, 0, 1) → (2, −3, 0, −1).
+    assert_rows(&m.waypoints[4..], &[[2.0, -3.0, 0.0, -1.0]], "mirrored");
+    assert_eq!(m.distance, s.distance);
+}
+
+#[test]
+fn index_candidates_by_hand() {
+    // k = 5, ℓ = 5, spacings {1, 2}, end_slack 0: valid t satisfy 4s ≤ t and t + 5s ≤ T − 1.
+    // T = 24: s=1 → t ∈ [4, 18] (15 anchors); s=2 also allowed for t ∈ [8, 13].
+    // T = 20 (turn90): t ∈ [4, 14] → 11; T = 12 (stopped): t ∈ [4, 6] → 3. All: 15+15+11+3 = 44.
+    let idx = index(StepSizeMode::Trajectory);
+    assert_eq!(idx.len(), 44);
+    let slow = idx.find("good", "straight_slow").unwrap();
+    let anchors: Vec<_> = (0..idx.len())
+        .map(|i| idx.anchor(i))
+        .filter(|a| a.traj as usize == slow)
+        .collect();
+    assert_eq!(anchors.first().map(|a| a.time), Some(4));
+    assert_eq!(anchors.last().map(|a| a.time), Some(18));
+    let two: Vec<u32> = anchors
+        .iter()
+        .filter(|a| a.max_spacing == 2)
+        .map(|a| a.time)
+        .collect();
+    assert_eq!(two, (8..=13).collect::<Vec<u32>>());
+    // The train split (straight_slow, turn90, stopped) has 15 + 11 + 3.
+    let (train, _) = SampleIndex::build(
+        &root(),
+        &good_only(),
+        &SampleConfig::default(),
+        Split::Train,
+    )
+    .unwrap();
+    assert_eq!(train.len(), 29);
+}
+
+#[test]
+fn seeded_draws_are_reproducible_and_in_range() {
+    let idx = index(StepSizeMode::Trajectory);
+    let mut seen_s2 = 0usize;
+    let mut total_s_choice = 0usize;
+    let mut goals = std::collections::BTreeSet::new();
+    for epoch in 0..50u64 {
+        for i in 0..idx.len() {
+            let k = idx.draw(7, epoch, i);
+            assert_eq!(k, idx.draw(7, epoch, i));
+            let a = idx.anchor(i);
+            let n = idx.trajectories()[k.traj].traj.len();
+            assert!(k.spacing >= 1 && k.spacing <= a.max_spacing as usize);
+            // Goal inside the trajectory, within [1, 20], never negative.
+            assert!(k.goal_offset >= 1 && k.goal_offset <= 20);
+            assert!(k.time + k.goal_offset * k.spacing < n, "{k:?}");
+            let s = idx.get(&k).unwrap();
+            assert!(!s.padded, "index samples never need padding: {k:?}");
+            assert_eq!(s.obs_frames[0], k.time - 4 * k.spacing);
+            if a.max_spacing == 2 {
+                total_s_choice += 1;
+                seen_s2 += (k.spacing == 2) as usize;
+            }
+            goals.insert(k.goal_offset);
+        }
+    }
+    // s is uniform over {1, 2} where both fit: about half (binomial: 14 such anchors × 50 epochs = 700 draws, sd ≈ 0.019).
+    let frac = seen_s2 as f64 / total_s_choice as f64;
+    assert!((0.44..0.56).contains(&frac), "{frac}");
+    // Goals reach both ends of the range (t = 4 on a 24-frame trajectory allows g up to 19).
+    assert!(goals.contains(&1) && goals.contains(&19), "{goals:?}");
+    // Another seed draws differently; the epoch order is a permutation.
+    assert!((0..idx.len()).any(|i| idx.draw(8, 0, i) != idx.draw(7, 0, i)));
+    let mut order = idx.epoch_order(7, 3);
+    order.sort();
+    assert_eq!(order, (0..idx.len()).collect::<Vec<_>>());
+}
+
+#[test]
+fn bad_requests_are_errors_not_panics() {
+    let idx = index(StepSizeMode::Trajectory);
+    let e = idx
+        .sample_at("good", "turn90", 20, 1, 1)
+        .unwrap_err()
+        .to_string();
+    assert!(e.contains("turn90") && e.contains("time"), "{e}");
+    assert!(idx.sample_at("good", "turn90", 5, 0, 1).is_err());
+    assert!(idx.sample_at("good", "turn90", 5, 1, 0).is_err());
+    assert!(idx
+        .sample_at("good", "nope", 5, 1, 1)
+        .unwrap_err()
+        .to_string()
+        .contains("nope"));
+    assert!(idx.sample_at("other", "turn90", 5, 1, 1).is_err());
+    // key() holds explicit choices to the anchor's ranges.
+    assert!(idx.key(0, 3, 1).is_err());
+    assert!(idx.key(0, 1, 1).is_ok());
+}
