@@ -81,17 +81,20 @@ fn solve(mut a: Vec<Vec<f64>>, mut b: Vec<f64>) -> Vec<f64> {
             .unwrap_or(col);
         a.swap(col, piv);
         b.swap(col, piv);
-        for r in col + 1..n {
-            let f = a[r][col] / a[col][col];
-            for k in col..n {
-                a[r][k] -= f * a[col][k];
+        let (top, rest) = a.split_at_mut(col + 1);
+        let (btop, brest) = b.split_at_mut(col + 1);
+        let prow = &top[col];
+        for (row, br) in rest.iter_mut().zip(brest.iter_mut()) {
+            let f = row[col] / prow[col];
+            for (x, p) in row.iter_mut().zip(prow).skip(col) {
+                *x -= f * p;
             }
-            b[r] -= f * b[col];
+            *br -= f * btop[col];
         }
     }
     let mut x = vec![0.0; n];
     for r in (0..n).rev() {
-        let s: f64 = (r + 1..n).map(|k| a[r][k] * x[k]).sum();
+        let s: f64 = a[r].iter().zip(&x).skip(r + 1).map(|(a, x)| a * x).sum();
         x[r] = (b[r] - s) / a[r][r];
     }
     x
@@ -116,8 +119,8 @@ pub fn curvature(points: &[Point]) -> Vec<f64> {
         return vec![f64::NAN; n];
     }
     let mut k = vec![f64::NAN; n];
-    for i in 1..n - 1 {
-        let (a, b, c) = (points[i - 1], points[i], points[i + 1]);
+    for (i, w) in points.windows(3).enumerate() {
+        let (a, b, c) = (w[0], w[1], w[2]);
         let ab = distance(a, b);
         let bc = distance(b, c);
         let ca = distance(c, a);
@@ -125,7 +128,7 @@ pub fn curvature(points: &[Point]) -> Vec<f64> {
             continue;
         }
         let cross = (b[0] - a[0]) * (c[1] - a[1]) - (b[1] - a[1]) * (c[0] - a[0]);
-        k[i] = 2.0 * cross / (ab * bc * ca.max(1e-300));
+        k[i + 1] = 2.0 * cross / (ab * bc * ca.max(1e-300));
     }
     k[0] = k[1];
     k[n - 1] = k[n - 2];

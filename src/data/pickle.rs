@@ -677,7 +677,10 @@ impl<'a> Machine<'a> {
 
 fn is_numpy(module: &str, sub: &str) -> bool {
     // numpy 1.x: numpy.core.<sub>; numpy 2.x: numpy._core.<sub>
-    module == format!("numpy.core.{sub}") || module == format!("numpy._core.{sub}")
+    module
+        .strip_prefix("numpy.core.")
+        .or_else(|| module.strip_prefix("numpy._core."))
+        == Some(sub)
 }
 
 /// Give meaning to the few callables numpy and Python use to pickle arrays and bytes.
@@ -881,17 +884,20 @@ fn fortran_to_c(flat: &[f64], shape: &[usize]) -> Vec<f64> {
     let mut out = Vec::with_capacity(n);
     let mut idx = vec![0usize; shape.len()];
     for _ in 0..n {
-        let mut off = 0;
-        for d in (0..shape.len()).rev() {
-            off = off * shape[d] + idx[d];
-        }
+        // Column-major offset: the first index varies fastest.
+        let off = shape
+            .iter()
+            .zip(&idx)
+            .rev()
+            .fold(0, |off, (&dim, &i)| off * dim + i);
         out.push(flat[off]);
-        for d in (0..shape.len()).rev() {
-            idx[d] += 1;
-            if idx[d] < shape[d] {
+        // Advance the row-major multi-index: the last index varies fastest.
+        for (i, &dim) in idx.iter_mut().zip(shape).rev() {
+            *i += 1;
+            if *i < dim {
                 break;
             }
-            idx[d] = 0;
+            *i = 0;
         }
     }
     out

@@ -595,12 +595,43 @@ pub fn too_short_problem(
 #[cfg(test)]
 mod tests {
     use super::*;
+    use std::f64::consts::FRAC_PI_2;
 
     #[test]
     fn clamping() {
         assert_eq!(clamp_frame(5, -2), (0, true));
         assert_eq!(clamp_frame(5, 4), (4, false));
         assert_eq!(clamp_frame(5, 9), (4, true));
+    }
+
+    #[test]
+    fn right_turn_from_a_north_heading() {
+        // North from (0, 0) to (0, 1) (yaw π/2), then east to (1, 1), (2, 1) (yaw 0). At t = 1
+        // the robot is at (0, 1) facing north: (1, 1) is 1 m to its right → (0, −1), (2, 1) is
+        // (0, −2); Δyaw = −π/2 → (cos, sin) = (0, −1). History 0→1: 1 m ahead → (1, 0).
+        let p = [[0.0, 0.0], [0.0, 1.0], [1.0, 1.0], [2.0, 1.0]];
+        let y = [FRAC_PI_2, FRAC_PI_2, 0.0, 0.0];
+        let cfg = SampleConfig {
+            context: 2,
+            horizon: 2,
+            ..SampleConfig::default()
+        };
+        let l = labels(&p, &y, 1, 1, 2, 0.5, &cfg);
+        let near = |a: [f32; 4], b: [f32; 4]| a.iter().zip(b).all(|(x, y)| (x - y).abs() < 1e-6);
+        // φ = 0.5 doubles every length.
+        assert!(
+            near(l.waypoints[0], [0.0, -2.0, 0.0, -1.0]),
+            "{:?}",
+            l.waypoints
+        );
+        assert!(
+            near(l.waypoints[1], [0.0, -4.0, 0.0, -1.0]),
+            "{:?}",
+            l.waypoints
+        );
+        assert!(near(l.history[0], [2.0, 0.0, 1.0, 0.0]), "{:?}", l.history);
+        assert_eq!(l.obs_frames, vec![0, 1]);
+        assert!((l.distance - 4.0).abs() < 1e-6 && (l.goal_position[1] + 4.0).abs() < 1e-6);
     }
 
     #[test]
