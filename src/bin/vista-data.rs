@@ -3,6 +3,7 @@
 //! The data config is `<root>/data_config.toml` unless `--config` names one (the repository's
 //! `datasets/gnm.toml` describes the five GNM datasets).
 
+use std::io::Write;
 use std::path::{Path, PathBuf};
 use std::process::ExitCode;
 
@@ -85,10 +86,23 @@ enum Command {
     },
 }
 
+/// Print to stdout, returning write errors (a closed pipe, as in `| head`) instead of panicking.
+macro_rules! out {
+    ($($arg:tt)*) => {
+        writeln!(std::io::stdout().lock(), $($arg)*)?
+    };
+}
+
 fn main() -> ExitCode {
     let cli = Cli::parse();
     match run(cli) {
         Ok(code) => code,
+        Err(e)
+            if e.downcast_ref::<std::io::Error>().map(|e| e.kind())
+                == Some(std::io::ErrorKind::BrokenPipe) =>
+        {
+            ExitCode::SUCCESS // the reader stopped listening; nothing left to say
+        }
         Err(e) => {
             eprintln!("error: {e:#}");
             ExitCode::from(2)
@@ -139,15 +153,15 @@ fn run(cli: Cli) -> Result<ExitCode> {
             };
             let report = check::check_all(&root, &data, &sample_cfg, opts);
             if json {
-                println!("{}", serde_json::to_string_pretty(&report)?);
+                out!("{}", serde_json::to_string_pretty(&report)?);
             } else {
                 for d in &report {
                     for e in &d.errors {
-                        println!("ERROR {}: {e}", d.dataset);
+                        out!("ERROR {}: {e}", d.dataset);
                     }
                     for t in &d.bad {
                         for p in &t.problems {
-                            println!(
+                            out!(
                                 "BAD {}/{}: {}: {} [{}]",
                                 d.dataset,
                                 t.name,
@@ -157,7 +171,7 @@ fn run(cli: Cli) -> Result<ExitCode> {
                             );
                         }
                     }
-                    println!(
+                    out!(
                         "{}: {} trajectories, {} ok ({} frames), {} bad",
                         d.dataset,
                         d.trajectories,
@@ -177,9 +191,9 @@ fn run(cli: Cli) -> Result<ExitCode> {
         Command::Stats { json, .. } => {
             let s = stats::collect(&root, &data)?;
             if json {
-                println!("{}", serde_json::to_string_pretty(&s)?);
+                out!("{}", serde_json::to_string_pretty(&s)?);
             } else {
-                print!("{}", stats::table(&s));
+                write!(std::io::stdout().lock(), "{}", stats::table(&s))?;
             }
             Ok(ExitCode::SUCCESS)
         }
@@ -218,9 +232,9 @@ fn run(cli: Cli) -> Result<ExitCode> {
             }
             let s = index.sample_at(&dataset, &traj, time, spacing, goal)?;
             if json {
-                println!("{}", serde_json::to_string_pretty(&s)?);
+                out!("{}", serde_json::to_string_pretty(&s)?);
             } else {
-                print!("{}", describe(&s));
+                write!(std::io::stdout().lock(), "{}", describe(&s))?;
             }
             if let Some(path) = png {
                 strip(&s)?
@@ -240,7 +254,7 @@ fn run(cli: Cli) -> Result<ExitCode> {
             let ds = data.dataset(&dataset).map_err(anyhow::Error::msg)?;
             let (train, test) =
                 split::write_split(&root, &dataset, ds, seed, train_fraction, force)?;
-            println!(
+            out!(
                 "{dataset}: {} train, {} test → {}",
                 train.len(),
                 test.len(),

@@ -387,10 +387,14 @@ fn list_some(v: &[usize]) -> String {
 }
 
 /// Open every image of a trajectory: its header only, or the whole image when `decode`.
+/// Absent files are left to the name checks (they are `missing_image` already).
 pub fn check_images(traj: &Trajectory, decode: bool) -> Vec<Problem> {
     (0..traj.len())
         .filter_map(|i| {
             let path = traj.image_path(i);
+            if !path.is_file() {
+                return None;
+            }
             let result = image::ImageReader::open(&path)
                 .and_then(|r| r.with_guessed_format())
                 .map_err(|e| e.to_string())
