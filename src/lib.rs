@@ -1,9 +1,11 @@
 //! vista-rs: VISTA (scale-aware visual navigation via action history conditioning) on Burn.
 //!
 //! Data flows one way: files → samples → batches → model → loss → optimizer → checkpoint, and
-//! checkpoint → model → navigation. `rng` and `preprocess` are shared leaves.
+//! checkpoint → model → navigation. `rng`, `preprocess` and `geometry` are shared leaves.
 
 pub mod backend;
+pub mod data;
+pub mod geometry;
 pub mod model;
 pub mod preprocess;
 pub mod rng;
