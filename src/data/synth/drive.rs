@@ -1,0 +1,457 @@
+//! Robots that drive the world like the teleoperated and autonomous robots of the GNM
+//! datasets: goal to goal along clearance-seeking paths, smoothed by pure pursuit, with
+//! turns in place, stops and speed changes, simulated finely and recorded at a fixed rate.
+//! The recorded poses are the ground truth the camera saw, in the world frame.
+
+use std::cmp::Ordering;
+use std::collections::BinaryHeap;
+
+use super::render::Pose;
+use super::world::World;
+use crate::rng::SplitMix64;
+
+/// How a robot drives and how it is recorded.
+#[derive(Debug, Clone)]
+pub struct DriveParams {
+    /// Cruise speed (m/s); each leg and each speed change draws from `speed · [1 − jitter, 1 + jitter]`.
+    pub speed: f64,
+    pub speed_jitter: f64,
+    /// Longitudinal acceleration limit (m/s²).
+    pub accel: f64,
+    /// Lateral acceleration limit (m/s²): slows the robot in turns.
+    pub lat_accel: f64,
+    /// Turn-rate limit (rad/s).
+    pub yaw_rate: f64,
+    /// Chance of stopping at the end of a leg, and stop length range (s).
+    pub stop_prob: f64,
+    pub stop_secs: (f64, f64),
+    /// Mean seconds between cruise-speed changes within a leg.
+    pub speed_change_secs: f64,
+    /// Robot radius (m); never closer than this to a wall.
+    pub radius: f64,
+    /// Extra clearance kept by the planner (m), room for pure pursuit's corner cutting.
+    pub margin: f64,
+    /// Recording rate (Hz) and recorded frames per trajectory.
+    pub rate_hz: f64,
+    pub frames: usize,
+}
+
+impl DriveParams {
+    pub fn validate(&self) -> anyhow::Result<()> {
+        let pos = |v: f64| v > 0.0 && v.is_finite();
+        anyhow::ensure!(
+            pos(self.speed) && pos(self.accel) && pos(self.lat_accel) && pos(self.yaw_rate),
+            "drive: speed, accel, lat_accel and yaw_rate must be positive"
+        );
+        anyhow::ensure!(
+            (0.0..1.0).contains(&self.speed_jitter),
+            "drive: speed_jitter must be in [0, 1)"
+        );
+        anyhow::ensure!(
+            (0.0..=1.0).contains(&self.stop_prob)
+                && self.stop_secs.0 >= 0.0
+                && self.stop_secs.1 >= self.stop_secs.0,
+            "drive: bad stop settings"
+        );
+        anyhow::ensure!(
+            pos(self.radius) && self.margin >= 0.0 && pos(self.speed_change_secs),
+            "drive: radius and speed_change_secs must be positive, margin ≥ 0"
+        );
+        anyhow::ensure!(
+            pos(self.rate_hz) && self.rate_hz <= 1000.0,
+            "drive: rate_hz must be in (0, 1000]"
+        );
+        anyhow::ensure!(self.frames >= 2, "drive: need at least 2 frames");
+        Ok(())
+    }
+}
+
+/// Where a robot of a given clearance may plan: the largest connected set of cells whose
+/// centres keep that clearance, with each cell's clearance for path costs.
+pub struct Planner<'w> {
+    world: &'w World,
+    clear: Vec<f64>,
+    free: Vec<usize>,
+    ok: Vec<bool>,
+    need: f64,
+}
+
+#[derive(PartialEq)]
+struct Node(f64, usize);
+impl Eq for Node {}
+impl PartialOrd for Node {
+    fn partial_cmp(&self, o: &Self) -> Option<Ordering> {
+        Some(self.cmp(o))
+    }
+}
+impl Ord for Node {
+    fn cmp(&self, o: &Self) -> Ordering {
+        o.0.total_cmp(&self.0).then(o.1.cmp(&self.1))
+    }
+}
+
+const NEIGHBOURS: [(i64, i64); 8] = [
+    (1, 0),
+    (-1, 0),
+    (0, 1),
+    (0, -1),
+    (1, 1),
+    (1, -1),
+    (-1, 1),
+    (-1, -1),
+];
+
+impl<'w> Planner<'w> {
+    pub fn new(world: &'w World, need: f64) -> anyhow::Result<Self> {
+        let (nx, ny) = world.grid_size();
+        let cap = need * 4.0 + world.cell();
+        let mut clear = vec![0.0; nx * ny];
+        for j in 0..ny {
+            for i in 0..nx {
+                let (x, y) = world.centre(i as i64, j as i64);
+                clear[j * nx + i] = world.clearance(x, y, cap);
+            }
+        }
+        let usable: Vec<bool> = clear.iter().map(|&c| c >= need).collect();
+        // Largest 8-connected component (diagonal moves need both side cells usable).
+        let mut comp = vec![usize::MAX; nx * ny];
+        let mut best: Vec<usize> = Vec::new();
+        for start in 0..nx * ny {
+            if !usable[start] || comp[start] != usize::MAX {
+                continue;
+            }
+            let mut members = vec![start];
+            comp[start] = start;
+            let mut k = 0;
+            while k < members.len() {
+                let c = members[k];
+                k += 1;
+                for n in Self::moves(nx, ny, &usable, c) {
+                    if comp[n.0] == usize::MAX {
+                        comp[n.0] = start;
+                        members.push(n.0);
+                    }
+                }
+            }
+            if members.len() > best.len() {
+                best = members;
+            }
+        }
+        anyhow::ensure!(
+            best.len() >= 16,
+            "drive: the world has no open area where a robot keeps {need:.2} m from the walls"
+        );
+        let mut ok = vec![false; nx * ny];
+        for &c in &best {
+            ok[c] = true;
+        }
+        best.sort_unstable();
+        Ok(Self {
+            world,
+            clear,
+            free: best,
+            ok,
+            need,
+        })
+    }
+
+    fn moves(nx: usize, ny: usize, ok: &[bool], c: usize) -> impl Iterator<Item = (usize, f64)> + '_ {
+        let (i, j) = ((c % nx) as i64, (c / nx) as i64);
+        let at = move |i: i64, j: i64| -> Option<usize> {
+            (i >= 0 && j >= 0 && i < nx as i64 && j < ny as i64).then(|| j as usize * nx + i as usize)
+        };
+        NEIGHBOURS.iter().filter_map(move |&(di, dj)| {
+            let n = at(i + di, j + dj)?;
+            if !ok[n] {
+                return None;
+            }
+            if di != 0 && dj != 0 && !(ok[at(i + di, j)?] && ok[at(i, j + dj)?]) {
+                return None;
+            }
+            Some((n, if di != 0 && dj != 0 { std::f64::consts::SQRT_2 } else { 1.0 }))
+        })
+    }
+
+    /// Cells a robot may start from or drive to.
+    pub fn free_cells(&self) -> &[usize] {
+        &self.free
+    }
+
+    fn centre(&self, c: usize) -> (f64, f64) {
+        let nx = self.world.grid_size().0;
+        self.world.centre((c % nx) as i64, (c / nx) as i64)
+    }
+
+    /// Cheapest path between two cells, preferring corridor centres (cost grows near walls).
+    fn path(&self, from: usize, to: usize) -> Option<Vec<(f64, f64)>> {
+        let (nx, ny) = self.world.grid_size();
+        let mut dist = vec![f64::INFINITY; nx * ny];
+        let mut prev = vec![usize::MAX; nx * ny];
+        let mut heap = BinaryHeap::new();
+        dist[from] = 0.0;
+        heap.push(Node(0.0, from));
+        while let Some(Node(d, c)) = heap.pop() {
+            if c == to {
+                break;
+            }
+            if d > dist[c] {
+                continue;
+            }
+            for (n, len) in Self::moves(nx, ny, &self.ok, c) {
+                let penalty = 1.0 + 2.0 * self.need / self.clear[n].max(1e-6);
+                let nd = d + len * penalty;
+                if nd < dist[n] {
+                    dist[n] = nd;
+                    prev[n] = c;
+                    heap.push(Node(nd, n));
+                }
+            }
+        }
+        if dist[to].is_infinite() {
+            return None;
+        }
+        let mut cells = vec![to];
+        while *cells.last()? != from {
+            cells.push(prev[*cells.last()?]);
+        }
+        cells.reverse();
+        Some(cells.into_iter().map(|c| self.centre(c)).collect())
+    }
+}
+
+/// Resamples a polyline at spacing `ds` and smooths it with a moving average of half-width
+/// `win` samples (endpoints kept), turning grid zig-zags into drivable curves.
+fn smooth_path(pts: &[(f64, f64)], ds: f64, win: usize) -> Vec<(f64, f64)> {
+    let mut out = vec![pts[0]];
+    let mut carry = 0.0;
+    for w in pts.windows(2) {
+        let (a, b) = (w[0], w[1]);
+        let len = ((b.0 - a.0).powi(2) + (b.1 - a.1).powi(2)).sqrt();
+        let mut s = ds - carry;
+        while s <= len {
+            let t = s / len;
+            out.push((a.0 + (b.0 - a.0) * t, a.1 + (b.1 - a.1) * t));
+            s += ds;
+        }
+        carry = len - (s - ds);
+    }
+    if out.last() != pts.last() {
+        out.push(*pts.last().unwrap());
+    }
+    let n = out.len();
+    (0..n)
+        .map(|k| {
+            let h = win.min(k).min(n - 1 - k);
+            let (mut sx, mut sy) = (0.0, 0.0);
+            for q in k - h..=k + h {
+                sx += out[q].0;
+                sy += out[q].1;
+            }
+            let m = (2 * h + 1) as f64;
+            (sx / m, sy / m)
+        })
+        .collect()
+}
+
+fn wrap(a: f64) -> f64 {
+    let t = std::f64::consts::TAU;
+    a - t * ((a + std::f64::consts::PI) / t).floor()
+}
+
+/// Drives one robot and records `params.frames` poses at `params.rate_hz`.
+///
+/// Tries a few independent drives (from sub-streams of `rng`) and returns the first that
+/// stays collision-free; errors only if the world is too tight for these settings.
+pub fn drive(planner: &Planner, params: &DriveParams, rng: &mut SplitMix64) -> anyhow::Result<Vec<Pose>> {
+    params.validate()?;
+    let base = rng.next_u64();
+    let mut last_err = None;
+    for attempt in 0..8u64 {
+        let mut r = SplitMix64::derive(base, &[attempt]);
+        match drive_once(planner, params, &mut r) {
+            Ok(p) => return Ok(p),
+            Err(e) => last_err = Some(e),
+        }
+    }
+    Err(last_err.unwrap().context("drive: no collision-free drive in 8 attempts"))
+}
+
+fn drive_once(planner: &Planner, params: &DriveParams, rng: &mut SplitMix64) -> anyhow::Result<Vec<Pose>> {
+    let world = planner.world;
+    let sub = 10usize; // simulation steps per recorded frame
+    let dt = 1.0 / (params.rate_hz * sub as f64);
+    let free = planner.free_cells();
+    let mut cell = free[rng.below(free.len() as u64) as usize];
+    let (x0, y0) = planner.centre(cell);
+    let mut pose = Pose {
+        x: x0,
+        y: y0,
+        yaw: rng.uniform(-std::f64::consts::PI, std::f64::consts::PI),
+    };
+    let mut v = 0.0;
+    let mut frames = vec![pose];
+    let mut step = 0usize;
+    let ds = world.cell() / 4.0;
+    let win = ((params.margin.max(0.1) * 2.0) / ds).round() as usize;
+    let max_steps = params.frames * sub * 50;
+    while frames.len() < params.frames {
+        // Next leg: a goal at least a few metres away.
+        let (gx, gy) = planner.centre(cell);
+        let goal = (0..32)
+            .map(|_| free[rng.below(free.len() as u64) as usize])
+            .find(|&g| {
+                let (x, y) = planner.centre(g);
+                ((x - gx).powi(2) + (y - gy).powi(2)).sqrt() > 3.0 * params.speed.max(1.0)
+            })
+            .unwrap_or(free[rng.below(free.len() as u64) as usize]);
+        let Some(raw) = planner.path(cell, goal) else {
+            anyhow::bail!("drive: no path between free cells");
+        };
+        let mut raw = raw;
+        raw[0] = (pose.x, pose.y);
+        if raw.len() < 2 {
+            cell = goal;
+            continue;
+        }
+        let path = smooth_path(&raw, ds, win);
+        let mut near = 0usize;
+        let mut cruise = params.speed * rng.uniform(1.0 - params.speed_jitter, 1.0 + params.speed_jitter);
+        let mut turning_in_place = false;
+        loop {
+            // Closest path point, searched forward only (the path does not revisit itself).
+            let d2 = |k: usize| (path[k].0 - pose.x).powi(2) + (path[k].1 - pose.y).powi(2);
+            let mut k = near;
+            while k + 1 < path.len() && k < near + 40 {
+                k += 1;
+                if d2(k) < d2(near) {
+                    near = k;
+                }
+            }
+            let remaining = (path.len() - 1 - near) as f64 * ds;
+            if remaining < ds * 1.5 && v < 0.05 {
+                break;
+            }
+            let look = (0.8 * v + 2.0 * world.cell()).max(0.5);
+            let ahead = (near + (look / ds).ceil() as usize).min(path.len() - 1);
+            let (tx, ty) = path[ahead];
+            let alpha = wrap((ty - pose.y).atan2(tx - pose.x) - pose.yaw);
+            let dist = ((tx - pose.x).powi(2) + (ty - pose.y).powi(2)).sqrt().max(1e-6);
+            if rng.next_f64() < dt / params.speed_change_secs {
+                cruise = params.speed * rng.uniform(1.0 - params.speed_jitter, 1.0 + params.speed_jitter);
+            }
+            // Turn in place when facing well away from the path (as at the start of a leg).
+            if alpha.abs() > 1.2 {
+                turning_in_place = true;
+            } else if alpha.abs() < 0.2 {
+                turning_in_place = false;
+            }
+            let kappa = 2.0 * alpha.sin() / dist;
+            let mut v_target = if turning_in_place { 0.0 } else { cruise };
+            v_target = v_target
+                .min((params.lat_accel / kappa.abs().max(1e-9)).sqrt())
+                .min((params.yaw_rate / kappa.abs().max(1e-9)).max(0.0))
+                .min((2.0 * params.accel * remaining).sqrt());
+            v += (v_target - v).clamp(-params.accel * dt, params.accel * dt);
+            let omega = if turning_in_place && v < 0.05 {
+                params.yaw_rate * alpha.signum()
+            } else {
+                (v * kappa).clamp(-params.yaw_rate, params.yaw_rate)
+            };
+            // Exact unicycle integration over dt (arc of constant v, ω).
+            let yaw1 = pose.yaw + omega * dt;
+            if omega.abs() > 1e-9 {
+                pose.x += v / omega * (yaw1.sin() - pose.yaw.sin());
+                pose.y -= v / omega * (yaw1.cos() - pose.yaw.cos());
+            } else {
+                pose.x += v * dt * pose.yaw.cos();
+                pose.y += v * dt * pose.yaw.sin();
+            }
+            pose.yaw = wrap(yaw1);
+            let c = world.clearance(pose.x, pose.y, params.radius * 2.0);
+            anyhow::ensure!(
+                c >= params.radius,
+                "drive: robot came within {c:.3} m of a wall at ({:.2}, {:.2})",
+                pose.x,
+                pose.y
+            );
+            step += 1;
+            anyhow::ensure!(step < max_steps, "drive: robot is stuck");
+            if step % sub == 0 {
+                frames.push(pose);
+                if frames.len() == params.frames {
+                    return Ok(frames);
+                }
+            }
+        }
+        cell = goal;
+        // A stop at the goal: hold the pose for some recorded frames.
+        if rng.next_f64() < params.stop_prob {
+            let secs = rng.uniform(params.stop_secs.0, params.stop_secs.1);
+            let n = (secs * params.rate_hz).round() as usize;
+            for _ in 0..n {
+                step += sub;
+                frames.push(pose);
+                if frames.len() == params.frames {
+                    return Ok(frames);
+                }
+            }
+        }
+    }
+    Ok(frames)
+}
+
+/// Mean distance between consecutive recorded positions (metres per frame).
+pub fn mean_step(poses: &[Pose]) -> f64 {
+    if poses.len() < 2 {
+        return 0.0;
+    }
+    let total: f64 = poses
+        .windows(2)
+        .map(|w| ((w[1].x - w[0].x).powi(2) + (w[1].y - w[0].y).powi(2)).sqrt())
+        .sum();
+    total / (poses.len() - 1) as f64
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::data::synth::world::WorldParams;
+
+    #[test]
+    fn smoothing_keeps_endpoints_and_spacing() {
+        let pts = [(0.0, 0.0), (1.0, 0.0), (1.0, 1.0)];
+        let s = smooth_path(&pts, 0.1, 3);
+        assert_eq!(s[0], (0.0, 0.0));
+        assert_eq!(*s.last().unwrap(), (1.0, 1.0));
+        assert!((s.len() as i64 - 21).abs() <= 1, "{}", s.len());
+    }
+
+    #[test]
+    fn drives_are_collision_free_and_seeded() {
+        let world = World::generate(&WorldParams::indoor(), 3).unwrap();
+        let p = DriveParams {
+            speed: 0.5,
+            speed_jitter: 0.3,
+            accel: 1.0,
+            lat_accel: 1.0,
+            yaw_rate: 1.2,
+            stop_prob: 0.3,
+            stop_secs: (0.5, 1.5),
+            speed_change_secs: 4.0,
+            radius: 0.2,
+            margin: 0.15,
+            rate_hz: 4.0,
+            frames: 120,
+        };
+        let planner = Planner::new(&world, p.radius + p.margin).unwrap();
+        let a = drive(&planner, &p, &mut SplitMix64::new(5)).unwrap();
+        let b = drive(&planner, &p, &mut SplitMix64::new(5)).unwrap();
+        assert_eq!(a, b);
+        assert_eq!(a.len(), 120);
+        for q in &a {
+            assert!(world.clearance(q.x, q.y, 1.0) >= 0.2);
+        }
+        let m = mean_step(&a);
+        assert!(m > 0.05 && m < 0.2, "mean step {m}");
+    }
+}

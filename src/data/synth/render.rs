@@ -1,0 +1,364 @@
+//! A ray caster: one ray per image column through the wall grid (DDA), floor and ceiling cast
+//! per pixel. It is a pure function of `(world, pose, camera)`, so a closed-loop simulator can
+//! render whatever pose a policy drives to, and the recorded datasets are reproducible.
+//!
+//! Textures are procedural functions of world coordinates and are band-limited by the pixel's
+//! footprint (features smaller than a pixel fade to their mean, lines are box-filtered), so the
+//! change between nearby poses is real parallax and texture motion, not aliasing flicker.
+
+use image::RgbImage;
+
+use super::world::{Pattern, World};
+use crate::rng::mix64;
+
+/// A robot pose in the world (odometry) frame: metres, yaw counter-clockwise from +x.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Pose {
+    pub x: f64,
+    pub y: f64,
+    pub yaw: f64,
+}
+
+/// A pinhole camera looking along the robot's heading, with square pixels.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Camera {
+    pub width: u32,
+    pub height: u32,
+    /// Horizontal field of view in radians.
+    pub hfov: f64,
+}
+
+impl Camera {
+    /// The demo camera: 160×120, 90° horizontal field of view.
+    pub fn demo() -> Self {
+        Self {
+            width: 160,
+            height: 120,
+            hfov: std::f64::consts::FRAC_PI_2,
+        }
+    }
+
+    /// Focal length in pixels.
+    pub fn focal(&self) -> f64 {
+        self.width as f64 / 2.0 / (self.hfov / 2.0).tan()
+    }
+
+    pub fn validate(&self) -> anyhow::Result<()> {
+        anyhow::ensure!(
+            (8..=4096).contains(&self.width) && (8..=4096).contains(&self.height),
+            "camera: image size {}×{} must be within 8..=4096 pixels",
+            self.width,
+            self.height
+        );
+        anyhow::ensure!(
+            self.hfov > 0.05 && self.hfov < 3.0,
+            "camera: hfov {} rad must be in (0.05, 3.0)",
+            self.hfov
+        );
+        Ok(())
+    }
+}
+
+const FOG: [f64; 3] = [0.62, 0.64, 0.68];
+
+fn h01(seed: u64, a: i64, b: i64) -> f64 {
+    let h = mix64(seed ^ mix64((a as u64).wrapping_mul(0x9E37_79B9_7F4A_7C15) ^ mix64(b as u64)));
+    (h >> 11) as f64 * (1.0 / (1u64 << 53) as f64)
+}
+
+fn smooth(t: f64) -> f64 {
+    t * t * (3.0 - 2.0 * t)
+}
+
+/// Bilinear value noise in [0, 1].
+fn value_noise(seed: u64, x: f64, y: f64) -> f64 {
+    let (xf, yf) = (x.floor(), y.floor());
+    let (i, j) = (xf as i64, yf as i64);
+    let (u, v) = (smooth(x - xf), smooth(y - yf));
+    let a = h01(seed, i, j);
+    let b = h01(seed, i + 1, j);
+    let c = h01(seed, i, j + 1);
+    let d = h01(seed, i + 1, j + 1);
+    a + (b - a) * u + (c - a) * v + (a - b - c + d) * u * v
+}
+
+/// 1 while a feature of size `period` is well resolved by a pixel of size `fp`, fading to 0
+/// as the pixel grows to the feature's size.
+fn resolve(period: f64, fp: f64) -> f64 {
+    let r = fp / period;
+    if r <= 0.25 {
+        1.0
+    } else if r >= 1.0 {
+        0.0
+    } else {
+        1.0 - smooth((r - 0.25) / 0.75)
+    }
+}
+
+/// Zero-mean fractal noise with octaves from `freq` up, each faded by the footprint.
+fn fbm(seed: u64, x: f64, y: f64, freq: f64, octaves: u32, fp: f64) -> f64 {
+    let (mut f, mut amp, mut sum) = (freq, 0.5, 0.0);
+    for o in 0..octaves {
+        let w = resolve(1.0 / f, fp);
+        if w == 0.0 {
+            break;
+        }
+        sum += amp * w * (value_noise(seed.wrapping_add(o as u64), x * f, y * f) - 0.5);
+        f *= 2.0;
+        amp *= 0.5;
+    }
+    sum
+}
+
+/// Fraction of the interval `[u - fp/2, u + fp/2]` covered by lines `[kP, kP + w]`
+/// (an exact box filter, so thin lines neither vanish nor flicker).
+fn line_cover(u: f64, period: f64, width: f64, fp: f64) -> f64 {
+    let prim = |x: f64| {
+        let k = (x / period).floor();
+        k * width + (x - k * period).clamp(0.0, width)
+    };
+    if fp < 1e-9 {
+        let r = u - (u / period).floor() * period;
+        return if r < width { 1.0 } else { 0.0 };
+    }
+    ((prim(u + fp / 2.0) - prim(u - fp / 2.0)) / fp).clamp(0.0, 1.0)
+}
+
+fn mix(a: [f64; 3], b: [f64; 3], t: f64) -> [f64; 3] {
+    [
+        a[0] + (b[0] - a[0]) * t,
+        a[1] + (b[1] - a[1]) * t,
+        a[2] + (b[2] - a[2]) * t,
+    ]
+}
+
+fn scale(c: [f64; 3], s: f64) -> [f64; 3] {
+    c.map(|v| v * s)
+}
+
+/// A per-element brightness factor that fades to 1 (the mean) when the element is unresolved.
+fn element(seed: u64, a: i64, b: i64, amount: f64, period: f64, fp: f64) -> f64 {
+    1.0 + amount * (2.0 * h01(seed, a, b) - 1.0) * resolve(period, fp)
+}
+
+/// Wall colour at `u` metres along the face, `v` metres above the floor.
+fn wall_colour(world: &World, mat_id: usize, u: f64, v: f64, fp: f64) -> [f64; 3] {
+    let m = &world.materials[mat_id];
+    let s = m.scale;
+    let mut c = match m.pattern {
+        Pattern::Bricks => {
+            let bh = s * 0.45;
+            let row = (v / bh).floor();
+            let uo = u + if (row as i64) % 2 == 0 { 0.0 } else { s * 0.5 };
+            let col = (uo / s).floor();
+            let brick = scale(m.base, element(m.seed, col as i64, row as i64, 0.25, s, fp));
+            let mortar = line_cover(uo, s, 0.03, fp).max(line_cover(v, bh, 0.03, fp));
+            mix(brick, m.accent, mortar)
+        }
+        Pattern::Stripes => {
+            let k = (u / s).floor() as i64;
+            let t = h01(m.seed, k, 7);
+            let stripe = mix(m.base, m.accent, t);
+            let mean = mix(m.base, m.accent, 0.5);
+            mix(mean, stripe, resolve(s, fp))
+        }
+        Pattern::Panels => {
+            let k = (u / s).floor() as i64;
+            let panel = scale(m.base, element(m.seed, k, 3, 0.3, s, fp));
+            let edge = line_cover(u, s, 0.05, fp);
+            let rail = line_cover(v - 0.9, 100.0, 0.08, fp);
+            mix(panel, m.accent, edge.max(rail))
+        }
+        Pattern::Blotches => {
+            let n = value_noise(m.seed, u / s, v / s);
+            let n = 0.5 + (n - 0.5) * resolve(s * 0.5, fp);
+            mix(m.base, m.accent, smooth(n))
+        }
+    };
+    // Fine grain on every wall, and a dark skirting board whose edge shows distance.
+    let grain = fbm(m.seed ^ 0xA5, u, v, 4.0, 3, fp);
+    c = scale(c, 1.0 + 0.6 * grain);
+    let skirting = line_cover(v, 100.0, 0.12, fp);
+    mix(c, [0.12, 0.1, 0.09], skirting)
+}
+
+fn floor_colour(world: &World, x: f64, y: f64, fp: f64) -> [f64; 3] {
+    let (ci, cj) = world.cell_of(x, y);
+    let base = if ci >= 0 && cj >= 0 && (ci as usize) < world.nx && (cj as usize) < world.ny {
+        let r = world.room[cj as usize * world.nx + ci as usize] as usize;
+        world.floors[r % world.floors.len()]
+    } else {
+        world.floors[0]
+    };
+    let t = world.floor_tile;
+    let tile = element(
+        world.seed,
+        (x / t).floor() as i64,
+        (y / t).floor() as i64,
+        0.18,
+        t,
+        fp,
+    );
+    let mut c = scale(base, tile * (1.0 + 0.8 * fbm(world.seed ^ 0xF1, x, y, 1.5, 5, fp)));
+    let grout = line_cover(x, t, 0.025, fp).max(line_cover(y, t, 0.025, fp));
+    c = mix(c, scale(base, 0.45), grout);
+    c
+}
+
+fn ceiling_colour(world: &World, x: f64, y: f64, fp: f64) -> [f64; 3] {
+    let base = [0.78, 0.77, 0.74];
+    let c = scale(base, 1.0 + 0.5 * fbm(world.seed ^ 0xC3, x, y, 1.0, 3, fp));
+    // Square lights on a 2 m grid.
+    let lx = line_cover(x - 0.7, 2.0, 0.6, fp);
+    let ly = line_cover(y - 0.7, 2.0, 0.6, fp);
+    mix(c, [1.0, 0.98, 0.9], lx * ly)
+}
+
+fn fogged(c: [f64; 3], dist: f64, fog: f64) -> [f64; 3] {
+    mix(c, FOG, 1.0 - (-dist / fog).exp())
+}
+
+/// The first wall hit along a ray: perpendicular distance, material, position along the
+/// face (m), and whether the face is normal to x (for shading).
+struct Hit {
+    perp: f64,
+    mat: usize,
+    u: f64,
+    x_face: bool,
+    cos_incidence: f64,
+}
+
+fn cast(world: &World, px: f64, py: f64, dx: f64, dy: f64) -> Hit {
+    // DDA in cell units (Amanatides & Woo).
+    let (gx, gy) = (px / world.cell, py / world.cell);
+    let (mut i, mut j) = (gx.floor() as i64, gy.floor() as i64);
+    let ddx = if dx == 0.0 { f64::INFINITY } else { (1.0 / dx).abs() };
+    let ddy = if dy == 0.0 { f64::INFINITY } else { (1.0 / dy).abs() };
+    let (step_i, mut side_x) = if dx < 0.0 {
+        (-1, (gx - i as f64) * ddx)
+    } else {
+        (1, (i as f64 + 1.0 - gx) * ddx)
+    };
+    let (step_j, mut side_y) = if dy < 0.0 {
+        (-1, (gy - j as f64) * ddy)
+    } else {
+        (1, (j as f64 + 1.0 - gy) * ddy)
+    };
+    let limit = 4 * (world.nx + world.ny) + 8;
+    let mut x_face = false;
+    if world.is_wall(i, j) {
+        // Inside a wall (only if a caller renders an invalid pose): show that wall up close.
+        return Hit {
+            perp: 1e-3,
+            mat: mat_at(world, i, j),
+            u: 0.0,
+            x_face: false,
+            cos_incidence: 1.0,
+        };
+    }
+    for _ in 0..limit {
+        if side_x < side_y {
+            side_x += ddx;
+            i += step_i;
+            x_face = true;
+        } else {
+            side_y += ddy;
+            j += step_j;
+            x_face = false;
+        }
+        if world.is_wall(i, j) {
+            break;
+        }
+    }
+    let t = if x_face { side_x - ddx } else { side_y - ddy };
+    let perp = (t * world.cell).max(1e-3);
+    let norm = (dx * dx + dy * dy).sqrt();
+    let (u, cos_incidence) = if x_face {
+        (py + perp * dy, dx.abs() / norm)
+    } else {
+        (px + perp * dx, dy.abs() / norm)
+    };
+    Hit {
+        perp,
+        mat: mat_at(world, i, j),
+        u,
+        x_face,
+        cos_incidence,
+    }
+}
+
+fn mat_at(world: &World, i: i64, j: i64) -> usize {
+    if i < 0 || j < 0 || i >= world.nx as i64 || j >= world.ny as i64 {
+        0
+    } else {
+        (world.grid[j as usize * world.nx + i as usize].max(1) - 1) as usize
+    }
+}
+
+/// Renders the view from `pose`. Pure: the same arguments always give the same image.
+///
+/// Image conventions: column 0 is the left of the view (+y side of the robot), row 0 the top;
+/// the horizon is the middle row. Turning left (yaw increasing) moves content to the right.
+pub fn render(world: &World, pose: Pose, cam: &Camera) -> RgbImage {
+    let (w, h) = (cam.width as usize, cam.height as usize);
+    let f = cam.focal();
+    let (fx, fy) = (pose.yaw.cos(), pose.yaw.sin());
+    let (rx, ry) = (fy, -fx); // right of the heading
+    let eye = world.eye_height;
+    let above = world.wall_height - eye;
+    let mut img = RgbImage::new(cam.width, cam.height);
+    let buf: &mut [u8] = &mut img;
+    for c in 0..w {
+        let xc = (c as f64 + 0.5 - w as f64 / 2.0) / f;
+        let (dx, dy) = (fx + xc * rx, fy + xc * ry);
+        let ray_len = (1.0 + xc * xc).sqrt();
+        let hit = cast(world, pose.x, pose.y, dx, dy);
+        let wall_fp = hit.perp * ray_len / f / hit.cos_incidence.max(0.15);
+        let shade = if hit.x_face { 0.82 } else { 1.0 };
+        for r in 0..h {
+            let yr = (r as f64 + 0.5 - h as f64 / 2.0) / f; // + is below the horizon
+            let z = eye - yr * hit.perp; // wall height seen at this row
+            let col = if (0.0..=world.wall_height).contains(&z) {
+                let c = wall_colour(world, hit.mat, hit.u, z, wall_fp);
+                fogged(scale(c, shade), hit.perp * ray_len, world.fog)
+            } else if yr > 0.0 {
+                let d = eye / yr;
+                let fp = d * ray_len / f * (d / eye).max(1.0);
+                let c = floor_colour(world, pose.x + d * dx, pose.y + d * dy, fp);
+                fogged(c, d * ray_len, world.fog)
+            } else {
+                let d = above / -yr;
+                let fp = d * ray_len / f * (d / above).max(1.0);
+                let c = ceiling_colour(world, pose.x + d * dx, pose.y + d * dy, fp);
+                fogged(c, d * ray_len, world.fog)
+            };
+            let k = (r * w + c) * 3;
+            for ch in 0..3 {
+                buf[k + ch] = (col[ch].clamp(0.0, 1.0) * 255.0 + 0.5) as u8;
+            }
+        }
+    }
+    img
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn line_cover_is_a_box_filter() {
+        // A pixel much wider than the period sees the duty cycle.
+        assert!((line_cover(0.37, 0.5, 0.05, 10.0) - 0.1).abs() < 0.01);
+        assert_eq!(line_cover(0.01, 0.5, 0.05, 0.0), 1.0);
+        assert_eq!(line_cover(0.2, 0.5, 0.05, 0.0), 0.0);
+        assert!((line_cover(0.05, 0.5, 0.05, 0.02) - 0.5).abs() < 1e-9);
+    }
+
+    #[test]
+    fn resolve_fades() {
+        assert_eq!(resolve(1.0, 0.1), 1.0);
+        assert_eq!(resolve(1.0, 2.0), 0.0);
+        let m = resolve(1.0, 0.6);
+        assert!(m > 0.0 && m < 1.0);
+    }
+}

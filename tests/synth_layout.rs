@@ -1,0 +1,127 @@
+//! `run` writes the GNM layout: numbered JPEGs matching the renderer, numpy pickles of the
+//! driven poses, seeded disjoint splits and a data config with only the loader's keys.
+
+use std::collections::BTreeSet;
+use std::fs;
+
+use vista::data::synth::npy_pickle::traj_data_pickle;
+use vista::data::synth::{
+    drive, preset_specs, render, run, Planner, Preset, SynthArgs, World,
+};
+use vista::rng::SplitMix64;
+
+fn lines(p: &std::path::Path) -> Vec<String> {
+    fs::read_to_string(p)
+        .unwrap()
+        .lines()
+        .map(str::to_owned)
+        .collect()
+}
+
+#[test]
+fn tiny_preset_layout_and_contents() {
+    let dir = tempfile::tempdir().unwrap();
+    let root = dir.path().join("synth");
+    let mut args = SynthArgs::new(&root, Preset::Tiny);
+    args.seed = 4;
+    let report = run(&args).unwrap();
+    let (specs, cam) = preset_specs(Preset::Tiny);
+    assert_eq!(report.datasets.len(), 3);
+    assert_eq!(report.frames, 3 * 3 * 48);
+
+    let config: toml::Value =
+        toml::from_str(&fs::read_to_string(root.join("data_config.toml")).unwrap()).unwrap();
+    let mut steps = vec![];
+    for (spec, rep) in specs.iter().zip(&report.datasets) {
+        let c = &config["datasets"][&spec.name];
+        let keys: BTreeSet<&str> = c.as_table().unwrap().keys().map(|k| k.as_str()).collect();
+        let want: BTreeSet<&str> = [
+            "data_folder",
+            "split_folder",
+            "processed_rate_hz",
+            "min_rate_hz",
+            "metric_waypoint_spacing",
+            "end_slack",
+            "image_kind",
+        ]
+        .into();
+        assert_eq!(keys, want);
+        assert_eq!(c["data_folder"].as_str().unwrap(), spec.name);
+        assert_eq!(c["processed_rate_hz"].as_float().unwrap(), spec.drive.rate_hz);
+        steps.push(c["metric_waypoint_spacing"].as_float().unwrap());
+        assert!((steps.last().unwrap() - rep.mean_step_m).abs() < 1e-3);
+
+        let train = lines(&root.join(format!("data_splits/{}/train/traj_names.txt", spec.name)));
+        let test = lines(&root.join(format!("data_splits/{}/test/traj_names.txt", spec.name)));
+        assert_eq!((train.len(), test.len()), (2, 1));
+        let all: BTreeSet<&String> = train.iter().chain(&test).collect();
+        assert_eq!(all.len(), 3);
+
+        let world = World::generate(&spec.world, spec.world_seed(4)).unwrap();
+        let planner = Planner::new(&world, spec.drive.radius + spec.drive.margin).unwrap();
+        for t in 0..3 {
+            let name = format!("traj_{t:04}");
+            assert!(all.contains(&name));
+            let tdir = root.join(&spec.name).join(&name);
+            let jpgs = fs::read_dir(&tdir)
+                .unwrap()
+                .filter(|e| e.as_ref().unwrap().path().extension().unwrap() == "jpg")
+                .count();
+            assert_eq!(jpgs, 48);
+            // The pickle holds exactly the poses the robot drove.
+            let mut rng = SplitMix64::derive(spec.world_seed(4), &[t as u64]);
+            let poses = drive::drive(&planner, &spec.drive, &mut rng).unwrap();
+            let pos: Vec<[f64; 2]> = poses.iter().map(|p| [p.x, p.y]).collect();
+            let yaw: Vec<f64> = poses.iter().map(|p| p.yaw).collect();
+            assert_eq!(
+                fs::read(tdir.join("traj_data.pkl")).unwrap(),
+                traj_data_pickle(&pos, &yaw).unwrap()
+            );
+            // And frame i is the view from pose i (up to JPEG loss).
+            for i in [0usize, 47] {
+                let img = image::open(tdir.join(format!("{i}.jpg"))).unwrap().to_rgb8();
+                let want = render(&world, poses[i], &cam);
+                assert_eq!(img.dimensions(), want.dimensions());
+                let err: f64 = img
+                    .as_raw()
+                    .iter()
+                    .zip(want.as_raw())
+                    .map(|(&a, &b)| (a as f64 - b as f64).abs())
+                    .sum::<f64>()
+                    / img.as_raw().len() as f64;
+                assert!(err < 8.0, "{}/{name}/{i}.jpg differs by {err}", spec.name);
+            }
+        }
+    }
+    // Step sizes differ like GoStanford < SACSoN < TartanDrive.
+    assert!(steps[0] < steps[1] && steps[1] < steps[2], "steps {steps:?}");
+
+    // Same seed, same bytes; existing data is not overwritten by accident.
+    assert!(run(&args).is_err());
+    let again = dir.path().join("again");
+    let mut args2 = args.clone();
+    args2.out = again.clone();
+    run(&args2).unwrap();
+    for f in ["synth_mid/traj_0001/traj_data.pkl", "synth_fast/traj_0002/17.jpg", "data_config.toml"] {
+        assert_eq!(fs::read(root.join(f)).unwrap(), fs::read(again.join(f)).unwrap(), "{f}");
+    }
+    args2.overwrite = true;
+    args2.trajectories = Some(2);
+    let r = run(&args2).unwrap();
+    assert_eq!(r.frames, 3 * 2 * 48);
+    assert!(!again.join("synth_slow/traj_0002").exists());
+}
+
+#[test]
+fn bad_arguments_are_refused() {
+    let dir = tempfile::tempdir().unwrap();
+    let mut a = SynthArgs::new(dir.path(), Preset::Tiny);
+    a.frames = Some(1);
+    assert!(run(&a).unwrap_err().to_string().contains("--frames"));
+    let mut a = SynthArgs::new(dir.path(), Preset::Tiny);
+    a.width = Some(2);
+    assert!(run(&a).unwrap_err().to_string().contains("camera"));
+    let mut a = SynthArgs::new(dir.path(), Preset::Tiny);
+    a.jpeg_quality = 0;
+    assert!(run(&a).is_err());
+}
