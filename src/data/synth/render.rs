@@ -97,6 +97,12 @@ fn resolve(period: f64, fp: f64) -> f64 {
 
 /// Zero-mean fractal noise with octaves from `freq` up, each faded by the footprint.
 fn fbm(seed: u64, x: f64, y: f64, freq: f64, octaves: u32, fp: f64) -> f64 {
+    fbm_gain(seed, x, y, freq, octaves, 0.5, fp)
+}
+
+/// [`fbm`] with amplitude ratio `gain` between octaves; a gain near 1 spreads contrast
+/// evenly over scales, so image change keeps growing with distance over many octaves.
+fn fbm_gain(seed: u64, x: f64, y: f64, freq: f64, octaves: u32, gain: f64, fp: f64) -> f64 {
     let (mut f, mut amp, mut sum) = (freq, 0.5, 0.0);
     for o in 0..octaves {
         let w = resolve(1.0 / f, fp);
@@ -105,7 +111,7 @@ fn fbm(seed: u64, x: f64, y: f64, freq: f64, octaves: u32, fp: f64) -> f64 {
         }
         sum += amp * w * (value_noise(seed.wrapping_add(o as u64), x * f, y * f) - 0.5);
         f *= 2.0;
-        amp *= 0.5;
+        amp *= gain;
     }
     sum
 }
@@ -176,8 +182,8 @@ fn wall_colour(world: &World, mat_id: usize, u: f64, v: f64, fp: f64) -> [f64; 3
         }
     };
     // Fine grain on every wall, and a dark skirting board whose edge shows distance.
-    let grain = fbm(m.seed ^ 0xA5, u, v, 4.0, 3, fp);
-    c = scale(c, 1.0 + 0.6 * grain);
+    let grain = fbm(m.seed ^ 0xA5, u, v, 0.5, 6, fp);
+    c = scale(c, 1.0 + 0.8 * grain);
     let skirting = line_cover(v, 100.0, 0.12, fp);
     mix(c, [0.12, 0.1, 0.09], skirting)
 }
@@ -195,23 +201,47 @@ fn floor_colour(world: &World, x: f64, y: f64, fp: f64) -> [f64; 3] {
         world.seed,
         (x / t).floor() as i64,
         (y / t).floor() as i64,
-        0.18,
+        0.08,
         t,
         fp,
     );
-    let mut c = scale(base, tile * (1.0 + 0.8 * fbm(world.seed ^ 0xF1, x, y, 1.5, 5, fp)));
+    // Patches of a second colour and brightness noise spread over scales from 25 m down
+    // (like natural images), so the view decorrelates gradually with distance travelled
+    // instead of saturating once the fine texture has moved on.
+    // Bigger worlds (larger tiles) get proportionally larger features.
+    let k = 0.5 / world.floor_tile;
+    let patch = value_noise(world.seed ^ 0xB7, x * 0.08 * k, y * 0.08 * k);
+    let tint = [base[1], base[2], base[0]];
+    let c = scale(mix(base, tint, smooth(patch)), tile);
+    let mut c = scale(c, (2.5 * fbm_gain(world.seed ^ 0xF1, x, y, 0.04 * k, 10, 0.8, fp)).exp());
     let grout = line_cover(x, t, 0.025, fp).max(line_cover(y, t, 0.025, fp));
-    c = mix(c, scale(base, 0.45), grout);
+    c = mix(c, scale(base, 0.6), 0.4 * grout);
     c
 }
 
 fn ceiling_colour(world: &World, x: f64, y: f64, fp: f64) -> [f64; 3] {
     let base = [0.78, 0.77, 0.74];
-    let c = scale(base, 1.0 + 0.5 * fbm(world.seed ^ 0xC3, x, y, 1.0, 3, fp));
-    // Square lights on a 2 m grid.
-    let lx = line_cover(x - 0.7, 2.0, 0.6, fp);
-    let ly = line_cover(y - 0.7, 2.0, 0.6, fp);
+    let c = scale(base, (2.0 * fbm_gain(world.seed ^ 0xC3, x, y, 0.04, 8, 0.8, fp)).exp());
+    // Lights in about half of the cells of a 2 m grid, each placed at random in its cell
+    // (a regular lattice would make the view repeat every 2 m).
+    let (gi, gj) = ((x / 2.0).floor() as i64, (y / 2.0).floor() as i64);
+    if h01(world.seed ^ 0x77, gi, gj) < 0.5 {
+        return c;
+    }
+    let ox = gi as f64 * 2.0 + 0.2 + 1.0 * h01(world.seed ^ 0x78, gi, gj);
+    let oy = gj as f64 * 2.0 + 0.2 + 1.0 * h01(world.seed ^ 0x79, gi, gj);
+    let lx = line_cover(x - ox, 2.0, 0.6, fp);
+    let ly = line_cover(y - oy, 2.0, 0.6, fp);
     mix(c, [1.0, 0.98, 0.9], lx * ly)
+}
+
+/// Slowly varying illumination over the world (pools of light, shadowed corners): structure
+/// at metre scales, so image change keeps growing over metres of motion instead of
+/// saturating once the fine texture has decorrelated.
+fn light(world: &World, x: f64, y: f64, z: f64, fp: f64) -> f64 {
+    let f = 0.06 / world.floor_tile;
+    let n = fbm(world.seed ^ 0x11, x + 0.37 * z, y - 0.21 * z, f, 3, fp);
+    (3.0 * n).exp()
 }
 
 fn fogged(c: [f64; 3], dist: f64, fog: f64) -> [f64; 3] {
@@ -320,16 +350,21 @@ pub fn render(world: &World, pose: Pose, cam: &Camera) -> RgbImage {
             let z = eye - yr * hit.perp; // wall height seen at this row
             let col = if (0.0..=world.wall_height).contains(&z) {
                 let c = wall_colour(world, hit.mat, hit.u, z, wall_fp);
-                fogged(scale(c, shade), hit.perp * ray_len, world.fog)
+                let (wx, wy) = (pose.x + hit.perp * dx, pose.y + hit.perp * dy);
+                let l = shade * light(world, wx, wy, z, wall_fp);
+                fogged(scale(c, l), hit.perp * ray_len, world.fog)
             } else if yr > 0.0 {
                 let d = eye / yr;
                 let fp = d * ray_len / f * (d / eye).max(1.0);
-                let c = floor_colour(world, pose.x + d * dx, pose.y + d * dy, fp);
+                let (wx, wy) = (pose.x + d * dx, pose.y + d * dy);
+                let c = scale(floor_colour(world, wx, wy, fp), light(world, wx, wy, 0.0, fp));
                 fogged(c, d * ray_len, world.fog)
             } else {
                 let d = above / -yr;
                 let fp = d * ray_len / f * (d / above).max(1.0);
-                let c = ceiling_colour(world, pose.x + d * dx, pose.y + d * dy, fp);
+                let (wx, wy) = (pose.x + d * dx, pose.y + d * dy);
+                let c = ceiling_colour(world, wx, wy, fp);
+                let c = scale(c, light(world, wx, wy, world.wall_height, fp));
                 fogged(c, d * ray_len, world.fog)
             };
             let k = (r * w + c) * 3;
