@@ -5,9 +5,7 @@ use std::collections::BTreeSet;
 use std::fs;
 
 use vista::data::synth::npy_pickle::traj_data_pickle;
-use vista::data::synth::{
-    drive, preset_specs, render, run, Planner, Preset, SynthArgs, World,
-};
+use vista::data::synth::{drive, preset_specs, render, run, Planner, Preset, SynthArgs, World};
 use vista::rng::SplitMix64;
 
 fn lines(p: &std::path::Path) -> Vec<String> {
@@ -47,7 +45,10 @@ fn tiny_preset_layout_and_contents() {
         .into();
         assert_eq!(keys, want);
         assert_eq!(c["data_folder"].as_str().unwrap(), spec.name);
-        assert_eq!(c["processed_rate_hz"].as_float().unwrap(), spec.drive.rate_hz);
+        assert_eq!(
+            c["processed_rate_hz"].as_float().unwrap(),
+            spec.drive.rate_hz
+        );
         steps.push(c["metric_waypoint_spacing"].as_float().unwrap());
         assert!((steps.last().unwrap() - rep.mean_step_m).abs() < 1e-3);
 
@@ -79,7 +80,9 @@ fn tiny_preset_layout_and_contents() {
             );
             // And frame i is the view from pose i (up to JPEG loss).
             for i in [0usize, 47] {
-                let img = image::open(tdir.join(format!("{i}.jpg"))).unwrap().to_rgb8();
+                let img = image::open(tdir.join(format!("{i}.jpg")))
+                    .unwrap()
+                    .to_rgb8();
                 let want = render(&world, poses[i], &cam);
                 assert_eq!(img.dimensions(), want.dimensions());
                 let err: f64 = img
@@ -94,7 +97,10 @@ fn tiny_preset_layout_and_contents() {
         }
     }
     // Step sizes differ like GoStanford < SACSoN < TartanDrive.
-    assert!(steps[0] < steps[1] && steps[1] < steps[2], "steps {steps:?}");
+    assert!(
+        steps[0] < steps[1] && steps[1] < steps[2],
+        "steps {steps:?}"
+    );
 
     // Same seed, same bytes; existing data is not overwritten by accident.
     assert!(run(&args).is_err());
@@ -102,8 +108,16 @@ fn tiny_preset_layout_and_contents() {
     let mut args2 = args.clone();
     args2.out = again.clone();
     run(&args2).unwrap();
-    for f in ["synth_mid/traj_0001/traj_data.pkl", "synth_fast/traj_0002/17.jpg", "data_config.toml"] {
-        assert_eq!(fs::read(root.join(f)).unwrap(), fs::read(again.join(f)).unwrap(), "{f}");
+    for f in [
+        "synth_mid/traj_0001/traj_data.pkl",
+        "synth_fast/traj_0002/17.jpg",
+        "data_config.toml",
+    ] {
+        assert_eq!(
+            fs::read(root.join(f)).unwrap(),
+            fs::read(again.join(f)).unwrap(),
+            "{f}"
+        );
     }
     args2.overwrite = true;
     args2.trajectories = Some(2);

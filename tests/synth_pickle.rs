@@ -10,14 +10,15 @@ fn arrays(t: usize) -> (Vec<[f64; 2]>, Vec<f64>) {
             [f / 7.0, f * f / 1000.0 - 3.5]
         })
         .collect();
-    let yaw = (0..t)
-        .map(|i| (i % 13) as f64 / 13.0 * 3.0 - 1.5)
-        .collect();
+    let yaw = (0..t).map(|i| (i % 13) as f64 / 13.0 * 3.0 - 1.5).collect();
     (pos, yaw)
 }
 
 fn check(name: &str, t: usize) {
-    let path = format!("{}/tests/fixtures/synth/{name}.pkl", env!("CARGO_MANIFEST_DIR"));
+    let path = format!(
+        "{}/tests/fixtures/synth/{name}.pkl",
+        env!("CARGO_MANIFEST_DIR")
+    );
     let want = std::fs::read(&path).unwrap_or_else(|e| panic!("{path}: {e}"));
     let (pos, yaw) = arrays(t);
     let got = traj_data_pickle(&pos, &yaw).unwrap();

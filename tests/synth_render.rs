@@ -91,12 +91,36 @@ fn pixel_change_grows_with_distance_in_a_room() {
     let w = room();
     let cam = Camera::demo();
     for (start, step) in [
-        (Pose { x: 1.0, y: 3.25, yaw: 0.0 }, 0.11),
-        (Pose { x: 1.0, y: 4.25, yaw: -0.05 }, 0.05),
-        (Pose { x: 15.0, y: 1.25, yaw: std::f64::consts::PI }, 0.26),
+        (
+            Pose {
+                x: 1.0,
+                y: 3.25,
+                yaw: 0.0,
+            },
+            0.11,
+        ),
+        (
+            Pose {
+                x: 1.0,
+                y: 4.25,
+                yaw: -0.05,
+            },
+            0.05,
+        ),
+        (
+            Pose {
+                x: 15.0,
+                y: 1.25,
+                yaw: std::f64::consts::PI,
+            },
+            0.26,
+        ),
     ] {
         let (rho, m) = straight_rho(&w, start, step, &cam);
-        assert!(rho >= 0.9, "start {start:?} step {step}: rho {rho:.3}, mad {m:?}");
+        assert!(
+            rho >= 0.9,
+            "start {start:?} step {step}: rho {rho:.3}, mad {m:?}"
+        );
     }
 }
 
@@ -124,7 +148,10 @@ fn pixel_change_grows_with_distance_in_generated_worlds() {
                 break;
             }
             let c = free[rng.below(free.len() as u64) as usize];
-            let (i, j) = ((c % world.grid_size().0) as i64, (c / world.grid_size().0) as i64);
+            let (i, j) = (
+                (c % world.grid_size().0) as i64,
+                (c / world.grid_size().0) as i64,
+            );
             let (x, y) = world.centre(i, j);
             let yaw = rng.uniform(-std::f64::consts::PI, std::f64::consts::PI);
             let clear = (0..=22).all(|d| {
@@ -145,7 +172,10 @@ fn pixel_change_grows_with_distance_in_generated_worlds() {
         sorted.sort_by(f64::total_cmp);
         let median = (sorted[7] + sorted[8]) / 2.0;
         println!("seed {seed} step {step}: rho of mean {rho_mean:.3}, median {median:.3}, all {rhos:.3?}");
-        assert!(rho_mean >= 0.9, "seed {seed} step {step}: rho of mean curve {rho_mean:.3} ({mean:.1?})");
+        assert!(
+            rho_mean >= 0.9,
+            "seed {seed} step {step}: rho of mean curve {rho_mean:.3} ({mean:.1?})"
+        );
     }
 }
 
@@ -180,10 +210,21 @@ fn turning_left_moves_content_right() {
     let cam = Camera::demo();
     let f = cam.focal();
     for yaw0 in [0.0, 1.3, -2.0, 3.0] {
-        let p = Pose { x: 5.0, y: 3.0, yaw: yaw0 };
+        let p = Pose {
+            x: 5.0,
+            y: 3.0,
+            yaw: yaw0,
+        };
         let a = render(&w, p, &cam);
         for delta in [0.08f64, -0.08, 0.15, -0.15] {
-            let b = render(&w, Pose { yaw: yaw0 + delta, ..p }, &cam);
+            let b = render(
+                &w,
+                Pose {
+                    yaw: yaw0 + delta,
+                    ..p
+                },
+                &cam,
+            );
             let s = best_shift(&a, &b, 30);
             let want = (f * delta.tan()).round() as i64;
             assert!(
@@ -208,8 +249,16 @@ fn same_pose_same_image_and_nearby_poses_differ() {
     assert_eq!(a, render(&w1, p, &cam));
     assert_eq!(a, render(&w2, p, &cam));
     let near = render(&w1, Pose { x: x + 0.02, ..p }, &cam);
-    assert!(mad(&a, &near) > 0.2, "2 cm forward changed only {:.3}", mad(&a, &near));
-    let small = Camera { width: 64, height: 48, ..cam };
+    assert!(
+        mad(&a, &near) > 0.2,
+        "2 cm forward changed only {:.3}",
+        mad(&a, &near)
+    );
+    let small = Camera {
+        width: 64,
+        height: 48,
+        ..cam
+    };
     assert_eq!(render(&w1, p, &small).dimensions(), (64, 48));
 }
 
@@ -222,11 +271,24 @@ fn dump_samples_when_asked() {
     std::fs::create_dir_all(&dir).unwrap();
     let cam = Camera::demo();
     let w = room();
-    for (k, p) in [Pose { x: 1.0, y: 2.2, yaw: 0.0 }, Pose { x: 5.0, y: 3.0, yaw: 1.3 }]
-        .into_iter()
-        .enumerate()
+    for (k, p) in [
+        Pose {
+            x: 1.0,
+            y: 2.2,
+            yaw: 0.0,
+        },
+        Pose {
+            x: 5.0,
+            y: 3.0,
+            yaw: 1.3,
+        },
+    ]
+    .into_iter()
+    .enumerate()
     {
-        render(&w, p, &cam).save(format!("{dir}/room_{k}.png")).unwrap();
+        render(&w, p, &cam)
+            .save(format!("{dir}/room_{k}.png"))
+            .unwrap();
         let (rho, m) = straight_rho(&w, p, 0.11, &cam);
         println!("room {k}: rho {rho:.3} mad {m:.1?}");
     }
@@ -236,10 +298,19 @@ fn dump_samples_when_asked() {
         let free = planner.free_cells();
         for k in 0..3 {
             let c = free[free.len() * (2 * k + 1) / 6];
-            let (i, j) = ((c % world.grid_size().0) as i64, (c / world.grid_size().0) as i64);
+            let (i, j) = (
+                (c % world.grid_size().0) as i64,
+                (c / world.grid_size().0) as i64,
+            );
             let (x, y) = world.centre(i, j);
-            let p = Pose { x, y, yaw: k as f64 * 2.0 };
-            render(&world, p, &cam).save(format!("{dir}/world{seed}_{k}.png")).unwrap();
+            let p = Pose {
+                x,
+                y,
+                yaw: k as f64 * 2.0,
+            };
+            render(&world, p, &cam)
+                .save(format!("{dir}/world{seed}_{k}.png"))
+                .unwrap();
         }
     }
 }
@@ -257,11 +328,19 @@ fn bands_when_asked() {
         World::generate(&WorldParams::indoor(), v[4] as u64).unwrap()
     };
     let cam = Camera::demo();
-    let p0 = Pose { x: v[0], y: v[1], yaw: v[2] };
+    let p0 = Pose {
+        x: v[0],
+        y: v[1],
+        yaw: v[2],
+    };
     let f0 = render(&world, p0, &cam);
     for d in 1..=20 {
         let t = d as f64 * v[3];
-        let p = Pose { x: p0.x + t * p0.yaw.cos(), y: p0.y + t * p0.yaw.sin(), ..p0 };
+        let p = Pose {
+            x: p0.x + t * p0.yaw.cos(),
+            y: p0.y + t * p0.yaw.sin(),
+            ..p0
+        };
         let f = render(&world, p, &cam);
         let band = |r0: u32, r1: u32| {
             let mut s = 0.0;

@@ -155,10 +155,16 @@ impl<'w> Planner<'w> {
         })
     }
 
-    fn moves(nx: usize, ny: usize, ok: &[bool], c: usize) -> impl Iterator<Item = (usize, f64)> + '_ {
+    fn moves(
+        nx: usize,
+        ny: usize,
+        ok: &[bool],
+        c: usize,
+    ) -> impl Iterator<Item = (usize, f64)> + '_ {
         let (i, j) = ((c % nx) as i64, (c / nx) as i64);
         let at = move |i: i64, j: i64| -> Option<usize> {
-            (i >= 0 && j >= 0 && i < nx as i64 && j < ny as i64).then(|| j as usize * nx + i as usize)
+            (i >= 0 && j >= 0 && i < nx as i64 && j < ny as i64)
+                .then(|| j as usize * nx + i as usize)
         };
         NEIGHBOURS.iter().filter_map(move |&(di, dj)| {
             let n = at(i + di, j + dj)?;
@@ -168,7 +174,14 @@ impl<'w> Planner<'w> {
             if di != 0 && dj != 0 && !(ok[at(i + di, j)?] && ok[at(i, j + dj)?]) {
                 return None;
             }
-            Some((n, if di != 0 && dj != 0 { std::f64::consts::SQRT_2 } else { 1.0 }))
+            Some((
+                n,
+                if di != 0 && dj != 0 {
+                    std::f64::consts::SQRT_2
+                } else {
+                    1.0
+                },
+            ))
         })
     }
 
@@ -262,7 +275,11 @@ fn wrap(a: f64) -> f64 {
 ///
 /// Tries a few independent drives (from sub-streams of `rng`) and returns the first that
 /// stays collision-free; errors only if the world is too tight for these settings.
-pub fn drive(planner: &Planner, params: &DriveParams, rng: &mut SplitMix64) -> anyhow::Result<Vec<Pose>> {
+pub fn drive(
+    planner: &Planner,
+    params: &DriveParams,
+    rng: &mut SplitMix64,
+) -> anyhow::Result<Vec<Pose>> {
     params.validate()?;
     let base = rng.next_u64();
     let mut last_err = None;
@@ -273,10 +290,16 @@ pub fn drive(planner: &Planner, params: &DriveParams, rng: &mut SplitMix64) -> a
             Err(e) => last_err = Some(e),
         }
     }
-    Err(last_err.unwrap().context("drive: no collision-free drive in 8 attempts"))
+    Err(last_err
+        .unwrap()
+        .context("drive: no collision-free drive in 8 attempts"))
 }
 
-fn drive_once(planner: &Planner, params: &DriveParams, rng: &mut SplitMix64) -> anyhow::Result<Vec<Pose>> {
+fn drive_once(
+    planner: &Planner,
+    params: &DriveParams,
+    rng: &mut SplitMix64,
+) -> anyhow::Result<Vec<Pose>> {
     let world = planner.world;
     let sub = 10usize; // simulation steps per recorded frame
     let dt = 1.0 / (params.rate_hz * sub as f64);
@@ -315,7 +338,8 @@ fn drive_once(planner: &Planner, params: &DriveParams, rng: &mut SplitMix64) -> 
         }
         let path = smooth_path(&raw, ds, win);
         let mut near = 0usize;
-        let mut cruise = params.speed * rng.uniform(1.0 - params.speed_jitter, 1.0 + params.speed_jitter);
+        let mut cruise =
+            params.speed * rng.uniform(1.0 - params.speed_jitter, 1.0 + params.speed_jitter);
         let mut turning_in_place = false;
         loop {
             // Closest path point, searched forward only (the path does not revisit itself).
@@ -335,9 +359,12 @@ fn drive_once(planner: &Planner, params: &DriveParams, rng: &mut SplitMix64) -> 
             let ahead = (near + (look / ds).ceil() as usize).min(path.len() - 1);
             let (tx, ty) = path[ahead];
             let alpha = wrap((ty - pose.y).atan2(tx - pose.x) - pose.yaw);
-            let dist = ((tx - pose.x).powi(2) + (ty - pose.y).powi(2)).sqrt().max(1e-6);
+            let dist = ((tx - pose.x).powi(2) + (ty - pose.y).powi(2))
+                .sqrt()
+                .max(1e-6);
             if rng.next_f64() < dt / params.speed_change_secs {
-                cruise = params.speed * rng.uniform(1.0 - params.speed_jitter, 1.0 + params.speed_jitter);
+                cruise = params.speed
+                    * rng.uniform(1.0 - params.speed_jitter, 1.0 + params.speed_jitter);
             }
             // Turn in place when facing well away from the path (as at the start of a leg).
             if alpha.abs() > 1.2 {

@@ -129,7 +129,7 @@ pub fn preset_specs(preset: Preset) -> (Vec<DatasetSpec>, Camera) {
         frames,
     };
     let mid = DriveParams {
-        speed: 1.7,
+        speed: 1.85,
         speed_jitter: 0.25,
         accel: 1.5,
         lat_accel: 1.5,
@@ -143,7 +143,7 @@ pub fn preset_specs(preset: Preset) -> (Vec<DatasetSpec>, Camera) {
         frames,
     };
     let fast = DriveParams {
-        speed: 3.8,
+        speed: 4.4,
         speed_jitter: 0.2,
         accel: 2.5,
         lat_accel: 2.5,
@@ -241,7 +241,10 @@ fn resolve_args(args: &SynthArgs) -> anyhow::Result<(Vec<DatasetSpec>, Camera)> 
         specs.iter_mut().for_each(|s| s.trajectories = n);
     }
     if let Some(n) = args.frames {
-        anyhow::ensure!((2..=1_000_000).contains(&n), "--frames must be in 2..=1000000");
+        anyhow::ensure!(
+            (2..=1_000_000).contains(&n),
+            "--frames must be in 2..=1000000"
+        );
         specs.iter_mut().for_each(|s| s.drive.frames = n);
     }
     cam.width = args.width.unwrap_or(cam.width);

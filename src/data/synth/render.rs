@@ -213,7 +213,10 @@ fn floor_colour(world: &World, x: f64, y: f64, fp: f64) -> [f64; 3] {
     let patch = value_noise(world.seed ^ 0xB7, x * 0.08 * k, y * 0.08 * k);
     let tint = [base[1], base[2], base[0]];
     let c = scale(mix(base, tint, smooth(patch)), tile);
-    let mut c = scale(c, (2.5 * fbm_gain(world.seed ^ 0xF1, x, y, 0.04 * k, 10, 0.8, fp)).exp());
+    let mut c = scale(
+        c,
+        (2.5 * fbm_gain(world.seed ^ 0xF1, x, y, 0.04 * k, 10, 0.8, fp)).exp(),
+    );
     let grout = line_cover(x, t, 0.025, fp).max(line_cover(y, t, 0.025, fp));
     c = mix(c, scale(base, 0.6), 0.4 * grout);
     c
@@ -221,7 +224,10 @@ fn floor_colour(world: &World, x: f64, y: f64, fp: f64) -> [f64; 3] {
 
 fn ceiling_colour(world: &World, x: f64, y: f64, fp: f64) -> [f64; 3] {
     let base = [0.78, 0.77, 0.74];
-    let c = scale(base, (2.0 * fbm_gain(world.seed ^ 0xC3, x, y, 0.04, 8, 0.8, fp)).exp());
+    let c = scale(
+        base,
+        (2.0 * fbm_gain(world.seed ^ 0xC3, x, y, 0.04, 8, 0.8, fp)).exp(),
+    );
     // Lights in about half of the cells of a 2 m grid, each placed at random in its cell
     // (a regular lattice would make the view repeat every 2 m).
     let (gi, gj) = ((x / 2.0).floor() as i64, (y / 2.0).floor() as i64);
@@ -262,8 +268,16 @@ fn cast(world: &World, px: f64, py: f64, dx: f64, dy: f64) -> Hit {
     // DDA in cell units (Amanatides & Woo).
     let (gx, gy) = (px / world.cell, py / world.cell);
     let (mut i, mut j) = (gx.floor() as i64, gy.floor() as i64);
-    let ddx = if dx == 0.0 { f64::INFINITY } else { (1.0 / dx).abs() };
-    let ddy = if dy == 0.0 { f64::INFINITY } else { (1.0 / dy).abs() };
+    let ddx = if dx == 0.0 {
+        f64::INFINITY
+    } else {
+        (1.0 / dx).abs()
+    };
+    let ddy = if dy == 0.0 {
+        f64::INFINITY
+    } else {
+        (1.0 / dy).abs()
+    };
     let (step_i, mut side_x) = if dx < 0.0 {
         (-1, (gx - i as f64) * ddx)
     } else {
@@ -357,7 +371,10 @@ pub fn render(world: &World, pose: Pose, cam: &Camera) -> RgbImage {
                 let d = eye / yr;
                 let fp = d * ray_len / f * (d / eye).max(1.0);
                 let (wx, wy) = (pose.x + d * dx, pose.y + d * dy);
-                let c = scale(floor_colour(world, wx, wy, fp), light(world, wx, wy, 0.0, fp));
+                let c = scale(
+                    floor_colour(world, wx, wy, fp),
+                    light(world, wx, wy, 0.0, fp),
+                );
                 fogged(c, d * ray_len, world.fog)
             } else {
                 let d = above / -yr;

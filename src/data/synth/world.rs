@@ -172,7 +172,13 @@ fn random_material(rng: &mut SplitMix64) -> Material {
     // Keep contrast: push the accent away from the base brightness.
     let lum = |c: &[f64; 3]| (c[0] + c[1] + c[2]) / 3.0;
     if (lum(&accent) - lum(&base)).abs() < 0.2 {
-        accent = accent.map(|c| if lum(&base) > 0.5 { c * 0.4 } else { (c + 0.6).min(1.0) });
+        accent = accent.map(|c| {
+            if lum(&base) > 0.5 {
+                c * 0.4
+            } else {
+                (c + 0.6).min(1.0)
+            }
+        });
     }
     let scale = match pattern {
         Pattern::Bricks => rng.uniform(0.3, 0.5),
@@ -239,9 +245,8 @@ impl Builder<'_> {
                 } else {
                     [(len_lo.wrapping_sub(1), c), (len_hi, c)]
                 };
-                ends.iter().all(|&(i, j)| {
-                    i >= self.p.nx || j >= self.p.ny || !self.free(i, j)
-                })
+                ends.iter()
+                    .all(|&(i, j)| i >= self.p.nx || j >= self.p.ny || !self.free(i, j))
             })
             .collect();
         if candidates.is_empty() {
@@ -424,7 +429,10 @@ impl World {
 
     /// The cell containing point `(x, y)`.
     pub fn cell_of(&self, x: f64, y: f64) -> (i64, i64) {
-        ((x / self.cell).floor() as i64, (y / self.cell).floor() as i64)
+        (
+            (x / self.cell).floor() as i64,
+            (y / self.cell).floor() as i64,
+        )
     }
 
     /// Centre of cell `(i, j)` in metres.

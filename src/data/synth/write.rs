@@ -50,7 +50,12 @@ pub fn write_jpeg(path: &Path, img: &RgbImage, quality: u8) -> anyhow::Result<()
 
 /// Seeded 80/20 split of trajectory names (at least one test trajectory when there are two
 /// or more), written to `data_splits/<dataset>/{train,test}/traj_names.txt`.
-pub fn write_splits(root: &Path, dataset: &str, names: &[String], seed: u64) -> anyhow::Result<(Vec<String>, Vec<String>)> {
+pub fn write_splits(
+    root: &Path,
+    dataset: &str,
+    names: &[String],
+    seed: u64,
+) -> anyhow::Result<(Vec<String>, Vec<String>)> {
     let (train, test) = split(names, seed, dataset);
     for (part, list) in [("train", &train), ("test", &test)] {
         let dir = root.join("data_splits").join(dataset).join(part);
