@@ -4,6 +4,7 @@
 //! checkpoint → model → navigation. `rng` and `preprocess` are shared leaves.
 
 pub mod model;
+pub mod nav;
 pub mod preprocess;
 pub mod rng;
 pub mod train;

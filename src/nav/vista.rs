@@ -1,0 +1,248 @@
+//! The model-backed [`Predictor`]: VISTA over a topological map of preprocessed images.
+
+use std::sync::Arc;
+
+use anyhow::{bail, Result};
+use burn::tensor::{Device, Tensor, TensorData};
+
+use super::cache::{CacheStats, FeatureCache, Key};
+use super::navigator::{Context, Prediction, Predictor};
+use crate::model::vista::{Vista, VistaConfig, VistaOutput};
+
+/// How the predictor gets image tokens.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum FeatureMode {
+    /// Encode each camera frame and map node once, decode all candidates as one batch.
+    Cached,
+    /// The authors' pipeline: the full model on a batch of (k frames, node) per candidate,
+    /// re-encoding everything each step. Kept as the reference and the benchmark baseline.
+    Naive,
+}
+
+/// VISTA as a navigation predictor. Owns the map so node indices are stable cache keys.
+pub struct VistaPredictor {
+    model: Vista,
+    device: Device,
+    image_size: [usize; 2],
+    map: Vec<Arc<[f32]>>,
+    cache: FeatureCache,
+    mode: FeatureMode,
+    naive_stats: CacheStats,
+}
+
+impl VistaPredictor {
+    /// `map`: one preprocessed planar `[3, H, W]` image per node, H × W = `config.image_size`.
+    /// `config` must be the one `model` was built from (the model does not store image sizes).
+    pub fn new(model: Vista, config: &VistaConfig, map: Vec<Arc<[f32]>>, device: Device) -> Result<Self> {
+        if config.context != model.context() || config.horizon != model.horizon() {
+            bail!(
+                "config (context {}, horizon {}) does not match the model (context {}, horizon {})",
+                config.context,
+                config.horizon,
+                model.context(),
+                model.horizon()
+            );
+        }
+        if map.is_empty() {
+            bail!("the topological map has no nodes");
+        }
+        let image_size = config.image_size;
+        for (i, img) in map.iter().enumerate() {
+            check_image(img, image_size).map_err(|e| e.context(format!("map node {i}")))?;
+        }
+        Ok(Self {
+            model,
+            device,
+            image_size,
+            map,
+            cache: FeatureCache::new(),
+            mode: FeatureMode::Cached,
+            naive_stats: CacheStats::default(),
+        })
+    }
+
+    pub fn with_mode(mut self, mode: FeatureMode) -> Self {
+        self.mode = mode;
+        self
+    }
+
+    pub fn mode(&self) -> FeatureMode {
+        self.mode
+    }
+
+    /// Encoder work so far, in whichever mode ran (naive mode counts every image it encodes).
+    pub fn stats(&self) -> CacheStats {
+        let c = self.cache.stats();
+        let n = self.naive_stats;
+        CacheStats {
+            encoder_calls: c.encoder_calls + n.encoder_calls,
+            frames_encoded: c.frames_encoded + n.frames_encoded,
+            nodes_encoded: c.nodes_encoded + n.nodes_encoded,
+            hits: c.hits,
+        }
+    }
+
+    pub fn cache(&self) -> &FeatureCache {
+        &self.cache
+    }
+
+    pub fn model(&self) -> &Vista {
+        &self.model
+    }
+
+    /// Encodes every map node now (in one batch), so no step pays for a node the first time
+    /// the window reaches it. Optional: nodes are otherwise encoded on first use.
+    pub fn precompute_map(&mut self) -> Result<()> {
+        let keys: Vec<Key> = (0..self.map.len()).map(Key::Node).collect();
+        self.ensure(&keys, &[])
+    }
+
+    fn ensure(&mut self, keys: &[Key], frames: &[(u64, &Arc<[f32]>)]) -> Result<()> {
+        let (model, map, device, size) = (&self.model, &self.map, &self.device, self.image_size);
+        self.cache.ensure(keys, |missing| {
+            let images: Vec<&[f32]> = missing
+                .iter()
+                .map(|k| match *k {
+                    Key::Node(i) => Ok(&*map[i]),
+                    Key::Frame(id) => frames
+                        .iter()
+                        .find(|(f, _)| *f == id)
+                        .map(|(_, img)| &***img)
+                        .ok_or_else(|| anyhow::anyhow!("frame {id} has no image")),
+                })
+                .collect::<Result<_>>()?;
+            let batch = image_batch(&images, size, device);
+            Ok(model.encode_frames(batch, 1.0))
+        })
+    }
+
+    fn check(&self, context: &Context, candidates: &[usize]) -> Result<()> {
+        let k = self.model.context();
+        if context.frames.len() != k {
+            bail!("the model needs {k} context frames, got {}", context.frames.len());
+        }
+        if context.history.len() + 1 != k {
+            bail!("the model needs {} history steps, got {}", k - 1, context.history.len());
+        }
+        if candidates.is_empty() {
+            bail!("no candidate nodes to predict");
+        }
+        if let Some(&bad) = candidates.iter().find(|&&c| c >= self.map.len()) {
+            bail!("candidate node {bad} is outside the map of {} nodes", self.map.len());
+        }
+        for f in &context.frames {
+            check_image(&f.image, self.image_size).map_err(|e| e.context(format!("frame {}", f.id)))?;
+        }
+        if let Some(h) = context.history.iter().flatten().find(|v| !v.is_finite()) {
+            bail!("action history contains a non-finite value ({h})");
+        }
+        Ok(())
+    }
+
+    fn history(&self, context: &Context, b: usize) -> Tensor<3> {
+        let nh = context.history.len();
+        let flat: Vec<f32> = context.history.iter().flatten().copied().collect();
+        Tensor::<3>::from_data(TensorData::new(flat, [1, nh, 4]), &self.device).repeat_dim(0, b)
+    }
+
+    fn predict_cached(&mut self, context: &Context, candidates: &[usize]) -> Result<VistaOutput> {
+        let frame_keys: Vec<Key> = context.frames.iter().map(|f| Key::Frame(f.id)).collect();
+        let node_keys: Vec<Key> = candidates.iter().map(|&c| Key::Node(c)).collect();
+        let all: Vec<Key> = frame_keys.iter().chain(&node_keys).copied().collect();
+        let frames: Vec<(u64, &Arc<[f32]>)> = context.frames.iter().map(|f| (f.id, &f.image)).collect();
+        // Only one encoder call per step, even when frames and nodes are both new.
+        let ensured = self.ensure(&all, &frames);
+        let ids: Vec<u64> = context.frames.iter().map(|f| f.id).collect();
+        self.cache.retain_frames(&ids);
+        ensured?;
+
+        let b = candidates.len();
+        let obs = self.cache.stack(&frame_keys)?; // [k, T, d]
+        let goals = self.cache.stack(&node_keys)?; // [B, T, d]
+        let [k, t, d] = obs.dims();
+        let grid = self.cache.grid().ok_or_else(|| anyhow::anyhow!("feature cache is empty"))?;
+        let obs = obs.unsqueeze_dim::<4>(0).repeat_dim(0, b); // [B, k, T, d]
+        let goals = goals.reshape([b, 1, t, d]);
+        let tokens = Tensor::cat(vec![obs, goals], 1); // [B, k + 1, T, d]
+        debug_assert_eq!(tokens.dims(), [b, k + 1, t, d]);
+        Ok(self.model.decode(tokens, grid, Some(self.history(context, b))))
+    }
+
+    fn predict_naive(&mut self, context: &Context, candidates: &[usize]) -> Result<VistaOutput> {
+        let b = candidates.len();
+        let k = context.frames.len();
+        let [h, w] = self.image_size;
+        let frames: Vec<&[f32]> = context.frames.iter().map(|f| &*f.image).collect();
+        let obs = image_batch(&frames, self.image_size, &self.device)
+            .reshape([1, k, 3, h, w])
+            .repeat_dim(0, b);
+        let goals: Vec<&[f32]> = candidates.iter().map(|&c| &*self.map[c]).collect();
+        let goal = image_batch(&goals, self.image_size, &self.device);
+        self.naive_stats.encoder_calls += 1;
+        self.naive_stats.frames_encoded += b * k;
+        self.naive_stats.nodes_encoded += b;
+        Ok(self.model.forward(obs, goal, Some(self.history(context, b)), 1.0))
+    }
+}
+
+impl Predictor for VistaPredictor {
+    fn context_len(&self) -> usize {
+        self.model.context()
+    }
+
+    fn num_nodes(&self) -> usize {
+        self.map.len()
+    }
+
+    fn predict(&mut self, context: &Context, candidates: &[usize]) -> Result<Vec<Prediction>> {
+        self.check(context, candidates)?;
+        let out = match self.mode {
+            FeatureMode::Cached => self.predict_cached(context, candidates)?,
+            FeatureMode::Naive => self.predict_naive(context, candidates)?,
+        };
+        to_predictions(&out)
+    }
+}
+
+/// Host-side predictions from the model output. Models without angles get (cos, sin) = (1, 0):
+/// "no heading change", which the controller only uses for a waypoint at the robot itself.
+fn to_predictions(out: &VistaOutput) -> Result<Vec<Prediction>> {
+    let [b, l, a] = out.action.dims();
+    let dist = out.distance.to_data().convert::<f32>().to_vec::<f32>().map_err(|e| anyhow::anyhow!("{e:?}"))?;
+    let act = out.action.to_data().convert::<f32>().to_vec::<f32>().map_err(|e| anyhow::anyhow!("{e:?}"))?;
+    Ok((0..b)
+        .map(|i| Prediction {
+            distance: dist[i],
+            waypoints: (0..l)
+                .map(|j| {
+                    let v = &act[(i * l + j) * a..(i * l + j + 1) * a];
+                    if a >= 4 {
+                        [v[0], v[1], v[2], v[3]]
+                    } else {
+                        [v[0], v[1], 1.0, 0.0]
+                    }
+                })
+                .collect(),
+        })
+        .collect())
+}
+
+fn check_image(img: &[f32], [h, w]: [usize; 2]) -> Result<()> {
+    if img.len() != 3 * h * w {
+        bail!(
+            "image has {} values, expected a preprocessed planar [3, {h}, {w}] image ({})",
+            img.len(),
+            3 * h * w
+        );
+    }
+    Ok(())
+}
+
+/// `[N, 3, H, W]` from N planar images (lengths already checked).
+fn image_batch(images: &[&[f32]], [h, w]: [usize; 2], device: &Device) -> Tensor<4> {
+    let mut flat = Vec::with_capacity(images.len() * 3 * h * w);
+    for img in images {
+        flat.extend_from_slice(img);
+    }
+    Tensor::from_data(TensorData::new(flat, [images.len(), 3, h, w]), device)
+}

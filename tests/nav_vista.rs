@@ -1,0 +1,254 @@
+//! The model-backed predictor on a tiny random VISTA: the feature cache encodes each camera frame
+//! and each map node once, decodes candidates in one batch, and gives the same numbers as the
+//! uncached `Vista::forward` on the authors' per-candidate batch.
+
+use std::sync::Arc;
+
+use burn::tensor::{Device, Tensor, TensorData};
+use vista::model::dinov3::Dinov3Config;
+use vista::model::vista::{Vista, VistaConfig};
+use vista::nav::{
+    Context, FeatureMode, Frame, NavConfig, Navigator, Pose2, Prediction, Predictor, StepOutcome,
+    VistaPredictor,
+};
+use vista::rng::SplitMix64;
+
+fn tiny_config() -> VistaConfig {
+    VistaConfig {
+        encoder: Dinov3Config {
+            hidden_size: 32,
+            num_hidden_layers: 1,
+            num_attention_heads: 2,
+            intermediate_size: 64,
+            ..Default::default()
+        },
+        // 64 px → 4×4 patches → a 2×2 token grid, so the decoder's 2D RoPE is exercised.
+        image_size: [64, 64],
+        d_model: 32,
+        num_heads: 2,
+        num_layers: 1,
+        action_hidden: 16,
+        head_hidden: 16,
+        ..Default::default()
+    }
+}
+
+const HW: usize = 64;
+
+fn image(seed: u64) -> Arc<[f32]> {
+    let mut rng = SplitMix64::new(seed);
+    (0..3 * HW * HW).map(|_| rng.normal() as f32).collect::<Vec<_>>().into()
+}
+
+fn map(n: usize) -> Vec<Arc<[f32]>> {
+    (0..n).map(|i| image(1000 + i as u64)).collect()
+}
+
+fn setup() -> (VistaConfig, Vista, Device) {
+    let device = Device::flex();
+    let cfg = tiny_config();
+    let model = cfg.init(&device);
+    (cfg, model, device)
+}
+
+fn pose(f: usize) -> Pose2 {
+    Pose2 { x: 0.08 * f as f32, y: 0.01 * (f as f32).sin(), yaw: 0.05 * f as f32 }
+}
+
+fn max_diff(a: &[Prediction], b: &[Prediction]) -> f32 {
+    assert_eq!(a.len(), b.len());
+    let mut m = 0.0f32;
+    for (p, q) in a.iter().zip(b) {
+        m = m.max((p.distance - q.distance).abs());
+        assert_eq!(p.waypoints.len(), q.waypoints.len());
+        for (u, v) in p.waypoints.iter().zip(&q.waypoints) {
+            for (x, y) in u.iter().zip(v) {
+                m = m.max((x - y).abs());
+            }
+        }
+    }
+    m
+}
+
+/// The encoder sees each frame and each node once, in at most one call per step, and the
+/// cached frames are only those of the current context.
+#[test]
+fn encoder_runs_once_per_frame_and_node() {
+    let (cfg, model, device) = setup();
+    let nodes = 12;
+    let pred = VistaPredictor::new(model, &cfg, map(nodes), device).unwrap();
+    let mut nav = Navigator::new(pred, NavConfig::default()).unwrap();
+    let k = cfg.context;
+    let frames = 14;
+    let mut decisions = 0;
+    let mut seen_nodes = std::collections::BTreeSet::new();
+    for f in 0..frames {
+        let before = nav.predictor().stats();
+        match nav.step(image(f as u64), pose(f)).unwrap() {
+            StepOutcome::Warmup { .. } => assert_eq!(nav.predictor().stats(), before),
+            StepOutcome::Navigate(d) => {
+                decisions += 1;
+                let after = nav.predictor().stats();
+                let new_nodes = d.window.clone().filter(|n| seen_nodes.insert(*n)).count();
+                let new_frames = if decisions == 1 { k } else { 1 };
+                assert_eq!(after.frames_encoded - before.frames_encoded, new_frames, "frame {f}");
+                assert_eq!(after.nodes_encoded - before.nodes_encoded, new_nodes, "frame {f}");
+                assert_eq!(after.encoder_calls - before.encoder_calls, 1, "frame {f}: one batch");
+                assert_eq!(nav.predictor().cache().len().0, k, "only the context's frames stay");
+                if d.reached_goal {
+                    break;
+                }
+            }
+        }
+    }
+    assert!(decisions >= 2);
+    let s = nav.predictor().stats();
+    assert_eq!(s.frames_encoded, k - 1 + decisions);
+    assert_eq!(s.nodes_encoded, seen_nodes.len());
+    assert!(s.hits > 0);
+
+    // precompute_map: all nodes in one call, then a step needs only its new frame.
+    let (cfg, model, device) = setup();
+    let mut pred = VistaPredictor::new(model, &cfg, map(nodes), device).unwrap();
+    pred.precompute_map().unwrap();
+    assert_eq!((pred.stats().encoder_calls, pred.stats().nodes_encoded), (1, nodes));
+    let mut nav = Navigator::new(pred, NavConfig::default()).unwrap();
+    for f in 0..k + 2 {
+        nav.step(image(f as u64), pose(f)).unwrap();
+    }
+    let s = nav.predictor().stats();
+    assert_eq!((s.nodes_encoded, s.frames_encoded, s.encoder_calls), (nodes, k + 2, 4));
+}
+
+/// Cached decode = the plain `Vista::forward` on the per-candidate batch, within 1e-5, both
+/// through the predictor's naive mode and through a forward call built here by hand.
+#[test]
+fn cached_equals_uncached_forward() {
+    let (cfg, model, device) = setup();
+    let nodes = map(8);
+    let k = cfg.context;
+    let mut cached = VistaPredictor::new(model.clone(), &cfg, nodes.clone(), device.clone()).unwrap();
+    let mut naive = VistaPredictor::new(model.clone(), &cfg, nodes.clone(), device.clone())
+        .unwrap()
+        .with_mode(FeatureMode::Naive);
+
+    let mut poses = vec![];
+    let mut frames = vec![];
+    for step in 0..4 {
+        // a sliding context: one new frame per step
+        let f = k + step;
+        frames = (step..f).map(|i| Frame { id: i as u64, image: image(i as u64) }).collect();
+        poses = (step..f).map(pose).collect();
+        let ctx = Context {
+            frames: frames.clone(),
+            history: vista::nav::action_history(&poses, 0.1),
+        };
+        let candidates: Vec<usize> = (step..(step + 6).min(8)).collect();
+        let a = cached.predict(&ctx, &candidates).unwrap();
+        let b = naive.predict(&ctx, &candidates).unwrap();
+        assert_eq!(a.len(), candidates.len());
+        assert_eq!(a[0].waypoints.len(), cfg.horizon);
+        let diff = max_diff(&a, &b);
+        assert!(diff <= 1e-5, "step {step}: cached vs naive max diff {diff:e}");
+    }
+    // The naive mode really re-encodes: (k + 1) images per candidate per step.
+    assert_eq!(naive.stats().frames_encoded, k * (6 + 6 + 6 + 5));
+    assert!(cached.stats().frames_encoded < naive.stats().frames_encoded);
+
+    // By hand: the last step's context against nodes 3..=7 through Vista::forward.
+    let candidates: Vec<usize> = (3..8).collect();
+    let history = vista::nav::action_history(&poses, 0.1);
+    let ctx = Context { frames: frames.clone(), history: history.clone() };
+    let got = cached.predict(&ctx, &candidates).unwrap();
+    let b = candidates.len();
+    let obs: Vec<f32> = (0..b).flat_map(|_| frames.iter().flat_map(|f| f.image.iter().copied())).collect();
+    let goal: Vec<f32> = candidates.iter().flat_map(|&c| nodes[c].iter().copied()).collect();
+    let hist: Vec<f32> = (0..b).flat_map(|_| history.iter().flatten().copied()).collect();
+    let out = model.forward(
+        Tensor::from_data(TensorData::new(obs, [b, k, 3, HW, HW]), &device),
+        Tensor::from_data(TensorData::new(goal, [b, 3, HW, HW]), &device),
+        Some(Tensor::from_data(TensorData::new(hist, [b, k - 1, 4]), &device)),
+        1.0,
+    );
+    let dist = out.distance.to_data().to_vec::<f32>().unwrap();
+    let act = out.action.to_data().to_vec::<f32>().unwrap();
+    let l = cfg.horizon;
+    let want: Vec<Prediction> = (0..b)
+        .map(|i| Prediction {
+            distance: dist[i],
+            waypoints: (0..l)
+                .map(|j| {
+                    let v = &act[(i * l + j) * 4..(i * l + j + 1) * 4];
+                    [v[0], v[1], v[2], v[3]]
+                })
+                .collect(),
+        })
+        .collect();
+    let diff = max_diff(&got, &want);
+    assert!(diff <= 1e-5, "cached vs Vista::forward max diff {diff:e}");
+    // Different candidates really give different predictions (the test can fail).
+    assert!((got[0].distance - got[1].distance).abs() > 0.0 || got[0].waypoints != got[1].waypoints);
+}
+
+/// A whole navigation run gives the same decisions with and without the cache.
+#[test]
+fn navigation_cached_matches_naive() {
+    let (cfg, model, device) = setup();
+    let nodes = map(7);
+    let mk = |mode| {
+        let p = VistaPredictor::new(model.clone(), &cfg, nodes.clone(), device.clone()).unwrap().with_mode(mode);
+        Navigator::new(p, NavConfig::default()).unwrap()
+    };
+    let (mut a, mut b) = (mk(FeatureMode::Cached), mk(FeatureMode::Naive));
+    for f in 0..cfg.context + 4 {
+        let (ra, rb) = (a.step(image(f as u64), pose(f)), b.step(image(f as u64), pose(f)));
+        match (ra.unwrap(), rb.unwrap()) {
+            (StepOutcome::Warmup { .. }, StepOutcome::Warmup { .. }) => {}
+            (StepOutcome::Navigate(x), StepOutcome::Navigate(y)) => {
+                assert_eq!(x.window, y.window, "frame {f}");
+                assert_eq!(x.subgoal.node, y.subgoal.node, "frame {f}");
+                for (p, q) in x.distances.iter().zip(&y.distances) {
+                    assert!((p - q).abs() <= 1e-5, "frame {f}: {p} vs {q}");
+                }
+                for (p, q) in x.waypoint.iter().zip(&y.waypoint) {
+                    assert!((p - q).abs() <= 1e-5, "frame {f}");
+                }
+                if x.reached_goal {
+                    break;
+                }
+            }
+            (x, y) => panic!("frame {f}: outcomes differ: {x:?} vs {y:?}"),
+        }
+    }
+}
+
+#[test]
+fn bad_images_are_errors() {
+    let (cfg, model, device) = setup();
+    // a map node of the wrong size
+    let mut m = map(3);
+    m[1] = vec![0.0f32; 10].into();
+    let err = VistaPredictor::new(model.clone(), &cfg, m, device.clone()).err().expect("refused");
+    assert!(format!("{err:#}").contains("map node 1"), "{err:#}");
+    assert!(VistaPredictor::new(model.clone(), &cfg, vec![], device.clone()).is_err());
+    // a config that does not match the model
+    let other = VistaConfig { context: 3, ..tiny_config() };
+    assert!(VistaPredictor::new(model.clone(), &other, map(3), device.clone()).is_err());
+    // a camera frame of the wrong size: an error from step, not a panic
+    let pred = VistaPredictor::new(model, &cfg, map(3), device).unwrap();
+    let mut nav = Navigator::new(pred, NavConfig::default()).unwrap();
+    for f in 0..cfg.context - 1 {
+        nav.step(image(f as u64), pose(f)).unwrap();
+    }
+    let err = nav.step(vec![0.0f32; 7].into(), pose(9)).unwrap_err();
+    assert!(format!("{err:#}").contains("expected a preprocessed planar"), "{err:#}");
+    // out-of-map candidates
+    let (cfg, model, device) = setup();
+    let mut pred = VistaPredictor::new(model, &cfg, map(3), device).unwrap();
+    let ctx = Context {
+        frames: (0..cfg.context).map(|i| Frame { id: i as u64, image: image(i as u64) }).collect(),
+        history: vec![[0.0, 0.0, 1.0, 0.0]; cfg.context - 1],
+    };
+    assert!(pred.predict(&ctx, &[0, 3]).is_err());
+    assert!(pred.predict(&ctx, &[]).is_err());
+}
