@@ -14,21 +14,38 @@ use vista::rng::SplitMix64;
 
 fn image(seed: u64, n: usize) -> Arc<[f32]> {
     let mut rng = SplitMix64::new(seed);
-    (0..n).map(|_| rng.normal() as f32).collect::<Vec<_>>().into()
+    (0..n)
+        .map(|_| rng.normal() as f32)
+        .collect::<Vec<_>>()
+        .into()
 }
 
 fn main() {
     let cfg = VistaConfig::default();
-    let iters: usize = std::env::var("VISTA_BENCH_ITERS").ok().and_then(|s| s.parse().ok()).unwrap_or(5);
+    let iters: usize = std::env::var("VISTA_BENCH_ITERS")
+        .ok()
+        .and_then(|s| s.parse().ok())
+        .unwrap_or(5);
     let [h, w] = cfg.image_size;
     let px = 3 * h * w;
     let k = cfg.context;
     let nodes = 64;
     let map: Vec<Arc<[f32]>> = (0..nodes).map(|i| image(10_000 + i as u64, px)).collect();
     let frames: Vec<Arc<[f32]>> = (0..k + iters + 2).map(|i| image(i as u64, px)).collect();
-    let poses: Vec<Pose2> = (0..frames.len()).map(|i| Pose2 { x: 0.1 * i as f32, y: 0.0, yaw: 0.0 }).collect();
+    let poses: Vec<Pose2> = (0..frames.len())
+        .map(|i| Pose2 {
+            x: 0.1 * i as f32,
+            y: 0.0,
+            yaw: 0.0,
+        })
+        .collect();
     let context = |t: usize| Context {
-        frames: (t..t + k).map(|i| Frame { id: i as u64, image: frames[i].clone() }).collect(),
+        frames: (t..t + k)
+            .map(|i| Frame {
+                id: i as u64,
+                image: frames[i].clone(),
+            })
+            .collect(),
         history: action_history(&poses[t..t + k], 0.1),
     };
     let window = |first: usize| (first..first + 6).collect::<Vec<usize>>();
@@ -39,28 +56,47 @@ fn main() {
             .expect("predictor")
             .with_mode(FeatureMode::Naive);
         let mut t = 0;
-        let (naive_s, _) = common::time(&format!("naive step, 6 candidates [{name}]"), 1, iters, || {
-            naive.predict(&context(t % (iters + 2)), &window(0)).expect("predict");
-            t += 1;
-        });
+        let (naive_s, _) = common::time(
+            &format!("naive step, 6 candidates [{name}]"),
+            1,
+            iters,
+            || {
+                naive
+                    .predict(&context(t % (iters + 2)), &window(0))
+                    .expect("predict");
+                t += 1;
+            },
+        );
 
         // Cached, steady state: nodes already encoded, one new camera frame per step.
-        let mut cached = VistaPredictor::new(model.clone(), &cfg, map.clone(), device.clone()).expect("predictor");
+        let mut cached = VistaPredictor::new(model.clone(), &cfg, map.clone(), device.clone())
+            .expect("predictor");
         cached.predict(&context(0), &window(0)).expect("warm");
         let mut t = 1;
-        let (cached_s, _) = common::time(&format!("cached step, 1 new frame [{name}]"), 1, iters, || {
-            cached.predict(&context(t), &window(0)).expect("predict");
-            t += 1;
-        });
+        let (cached_s, _) = common::time(
+            &format!("cached step, 1 new frame [{name}]"),
+            1,
+            iters,
+            || {
+                cached.predict(&context(t), &window(0)).expect("predict");
+                t += 1;
+            },
+        );
 
         // Cached, a new node entering the window as well (the window slides one node).
-        let mut cached = VistaPredictor::new(model, &cfg, map.clone(), device.clone()).expect("predictor");
+        let mut cached =
+            VistaPredictor::new(model, &cfg, map.clone(), device.clone()).expect("predictor");
         cached.predict(&context(0), &window(0)).expect("warm");
         let mut t = 1;
-        let (slide_s, _) = common::time(&format!("cached step, 1 new frame + 1 new node [{name}]"), 1, iters, || {
-            cached.predict(&context(t), &window(t)).expect("predict");
-            t += 1;
-        });
+        let (slide_s, _) = common::time(
+            &format!("cached step, 1 new frame + 1 new node [{name}]"),
+            1,
+            iters,
+            || {
+                cached.predict(&context(t), &window(t)).expect("predict");
+                t += 1;
+            },
+        );
         println!(
             "[{name}] naive {:.2} Hz, cached {:.2} Hz ({:.1}× faster), cached+new node {:.2} Hz ({:.1}×); paper control rate 4 Hz",
             1.0 / naive_s,

@@ -9,8 +9,8 @@ use std::sync::Arc;
 
 use anyhow::Result;
 use vista::nav::{
-    action_history, candidate_window, select_subgoal, velocity_command, Context, NavConfig, Navigator,
-    Pose2, Prediction, Predictor, StepOutcome,
+    action_history, candidate_window, select_subgoal, velocity_command, Context, NavConfig,
+    Navigator, Pose2, Prediction, Predictor, StepOutcome,
 };
 
 struct Scripted {
@@ -25,7 +25,13 @@ struct Scripted {
 
 impl Scripted {
     fn new(node_dm: Vec<f32>, robot_dm: Vec<f32>, k: usize) -> Self {
-        Self { node_dm, robot_dm, k, calls: vec![], horizon: 5 }
+        Self {
+            node_dm,
+            robot_dm,
+            k,
+            calls: vec![],
+            horizon: 5,
+        }
     }
 }
 
@@ -45,7 +51,9 @@ impl Predictor for Scripted {
             .iter()
             .map(|&c| Prediction {
                 distance: (self.node_dm[c] - pos).abs(),
-                waypoints: (0..self.horizon).map(|j| [j as f32, c as f32, 1.0, 0.0]).collect(),
+                waypoints: (0..self.horizon)
+                    .map(|j| [j as f32, c as f32, 1.0, 0.0])
+                    .collect(),
             })
             .collect())
     }
@@ -56,7 +64,11 @@ fn img() -> Arc<[f32]> {
 }
 
 fn pose_at_dm(dm: f32) -> Pose2 {
-    Pose2 { x: dm * 0.1, y: 0.0, yaw: 0.0 }
+    Pose2 {
+        x: dm * 0.1,
+        y: 0.0,
+        yaw: 0.0,
+    }
 }
 
 fn decide(nav: &mut Navigator<Scripted>, pose: Pose2) -> vista::nav::Decision {
@@ -69,15 +81,28 @@ fn decide(nav: &mut Navigator<Scripted>, pose: Pose2) -> vista::nav::Decision {
 #[test]
 fn paper_defaults() {
     let c = NavConfig::default();
-    assert_eq!((c.radius, c.close_threshold, c.waypoint_index, c.goal_node), (2, 10.0, 1, -1));
-    assert_eq!((c.max_linear_velocity, c.max_angular_velocity, c.control_rate), (0.4, 1.2, 4.0));
+    assert_eq!(
+        (c.radius, c.close_threshold, c.waypoint_index, c.goal_node),
+        (2, 10.0, 1, -1)
+    );
+    assert_eq!(
+        (
+            c.max_linear_velocity,
+            c.max_angular_velocity,
+            c.control_rate
+        ),
+        (0.4, 1.2, 4.0)
+    );
     assert!((c.step_size() - 0.1).abs() < 1e-7);
     assert!((c.control_period() - 0.25).abs() < 1e-7);
     // serde: an empty object is the defaults; unknown fields are refused.
     let parsed: NavConfig = serde_json::from_str("{}").unwrap();
     assert_eq!(parsed, c);
     let parsed: NavConfig = serde_json::from_str(r#"{"radius": 4, "waypoint_index": 2}"#).unwrap();
-    assert_eq!((parsed.radius, parsed.waypoint_index, parsed.close_threshold), (4, 2, 10.0));
+    assert_eq!(
+        (parsed.radius, parsed.waypoint_index, parsed.close_threshold),
+        (4, 2, 10.0)
+    );
     assert!(serde_json::from_str::<NavConfig>(r#"{"radious": 4}"#).is_err());
 }
 
@@ -103,11 +128,17 @@ fn window_is_up_to_2r_plus_2_and_clamped() {
 fn threshold_branches() {
     // Far from everything: the argmin node is the subgoal and becomes the closest node.
     let s = select_subgoal(3, &[30.0, 12.0, 20.0], 10.0, 9).unwrap();
-    assert_eq!((s.argmin, s.reached_node, s.slot, s.node, s.closest_node), (1, false, 1, 4, 4));
+    assert_eq!(
+        (s.argmin, s.reached_node, s.slot, s.node, s.closest_node),
+        (1, false, 1, 4, 4)
+    );
     assert_eq!(s.min_distance, 12.0);
     // Within τ: the next node is the subgoal, closest = argmin + 1.
     let s = select_subgoal(3, &[30.0, 5.0, 20.0], 10.0, 9).unwrap();
-    assert_eq!((s.argmin, s.reached_node, s.slot, s.node, s.closest_node), (1, true, 2, 5, 5));
+    assert_eq!(
+        (s.argmin, s.reached_node, s.slot, s.node, s.closest_node),
+        (1, true, 2, 5, 5)
+    );
     // dist = τ counts as reached (the paper tests dist > τ for "not reached").
     let s = select_subgoal(3, &[30.0, 10.0, 20.0], 10.0, 9).unwrap();
     assert!(s.reached_node);
@@ -154,8 +185,14 @@ fn hand_traced_run() {
         assert_eq!(d.subgoal.closest_node, n, "step {i}");
         assert_eq!(nav.closest_node(), n, "step {i}");
         // waypoint w = 1 of the subgoal's prediction, denormalized by φ = 0.1 m.
-        assert_eq!(d.waypoint_normalized, [1.0, sub as f32, 1.0, 0.0], "step {i}");
-        assert!((d.waypoint[0] - 0.1).abs() < 1e-6 && (d.waypoint[1] - 0.1 * sub as f32).abs() < 1e-6);
+        assert_eq!(
+            d.waypoint_normalized,
+            [1.0, sub as f32, 1.0, 0.0],
+            "step {i}"
+        );
+        assert!(
+            (d.waypoint[0] - 0.1).abs() < 1e-6 && (d.waypoint[1] - 0.1 * sub as f32).abs() < 1e-6
+        );
         assert_eq!(d.reached_goal, i == 5, "step {i}");
     }
     assert!(nav.reached_goal());
@@ -175,7 +212,8 @@ fn advances_along_the_map_and_stops_at_goal() {
     let nodes: Vec<f32> = (0..10).map(|i| 10.0 * i as f32).collect(); // 1 m apart
     let robot: Vec<f32> = (0..200).map(|f| f as f32).collect(); // 0.1 m per frame
     let k = 3;
-    let mut nav = Navigator::new(Scripted::new(nodes, robot.clone(), k), NavConfig::default()).unwrap();
+    let mut nav =
+        Navigator::new(Scripted::new(nodes, robot.clone(), k), NavConfig::default()).unwrap();
     assert_eq!(nav.goal_node(), 9); // −1 → last node
     let mut lens = vec![];
     let mut steps = 0;
@@ -215,7 +253,10 @@ fn advances_along_the_map_and_stops_at_goal() {
 #[test]
 fn goal_index_resolution() {
     let mk = |goal: i64| {
-        let cfg = NavConfig { goal_node: goal, ..Default::default() };
+        let cfg = NavConfig {
+            goal_node: goal,
+            ..Default::default()
+        };
         Navigator::new(Scripted::new(vec![0.0; 6], vec![0.0; 10], 1), cfg)
     };
     assert_eq!(mk(-1).unwrap().goal_node(), 5);
@@ -231,7 +272,10 @@ fn goal_index_resolution() {
 fn intermediate_goal_clamps_window() {
     let nodes: Vec<f32> = (0..10).map(|i| 10.0 * i as f32).collect();
     let robot: Vec<f32> = (0..100).map(|f| f as f32).collect();
-    let cfg = NavConfig { goal_node: 3, ..Default::default() };
+    let cfg = NavConfig {
+        goal_node: 3,
+        ..Default::default()
+    };
     let mut nav = Navigator::new(Scripted::new(nodes, robot.clone(), 1), cfg).unwrap();
     let mut last = None;
     for &dm in &robot {
@@ -249,7 +293,10 @@ fn intermediate_goal_clamps_window() {
 
 #[test]
 fn goal_zero_is_reached_on_the_first_step() {
-    let cfg = NavConfig { goal_node: 0, ..Default::default() };
+    let cfg = NavConfig {
+        goal_node: 0,
+        ..Default::default()
+    };
     let mut nav = Navigator::new(Scripted::new(vec![0.0, 10.0], vec![50.0], 1), cfg).unwrap();
     let d = decide(&mut nav, pose_at_dm(50.0));
     assert_eq!(d.window, 0..=0);
@@ -259,18 +306,43 @@ fn goal_zero_is_reached_on_the_first_step() {
 #[test]
 fn bad_input_is_an_error() {
     // waypoint index beyond the ℓ = 5 predicted waypoints
-    let cfg = NavConfig { waypoint_index: 5, ..Default::default() };
+    let cfg = NavConfig {
+        waypoint_index: 5,
+        ..Default::default()
+    };
     let mut nav = Navigator::new(Scripted::new(vec![0.0, 10.0], vec![0.0], 1), cfg).unwrap();
     let err = nav.step(img(), Pose2::default()).unwrap_err();
     assert!(format!("{err:#}").contains("waypoint_index 5"), "{err:#}");
     // non-finite odometry
-    let mut nav = Navigator::new(Scripted::new(vec![0.0, 10.0], vec![0.0], 1), NavConfig::default()).unwrap();
-    assert!(nav.step(img(), Pose2 { x: f32::NAN, y: 0.0, yaw: 0.0 }).is_err());
+    let mut nav = Navigator::new(
+        Scripted::new(vec![0.0, 10.0], vec![0.0], 1),
+        NavConfig::default(),
+    )
+    .unwrap();
+    assert!(nav
+        .step(
+            img(),
+            Pose2 {
+                x: f32::NAN,
+                y: 0.0,
+                yaw: 0.0
+            }
+        )
+        .is_err());
     // invalid configs
     for cfg in [
-        NavConfig { control_rate: 0.0, ..Default::default() },
-        NavConfig { max_linear_velocity: -1.0, ..Default::default() },
-        NavConfig { close_threshold: f32::NAN, ..Default::default() },
+        NavConfig {
+            control_rate: 0.0,
+            ..Default::default()
+        },
+        NavConfig {
+            max_linear_velocity: -1.0,
+            ..Default::default()
+        },
+        NavConfig {
+            close_threshold: f32::NAN,
+            ..Default::default()
+        },
     ] {
         assert!(Navigator::new(Scripted::new(vec![0.0], vec![0.0], 1), cfg).is_err());
     }
@@ -284,7 +356,10 @@ fn bad_input_is_an_error() {
             5
         }
         fn predict(&mut self, _: &Context, _: &[usize]) -> Result<Vec<Prediction>> {
-            Ok(vec![Prediction { distance: 1.0, waypoints: vec![[0.0; 4]; 5] }])
+            Ok(vec![Prediction {
+                distance: 1.0,
+                waypoints: vec![[0.0; 4]; 5],
+            }])
         }
     }
     let mut nav = Navigator::new(Short, NavConfig::default()).unwrap();
@@ -299,32 +374,97 @@ fn close(a: [f32; 4], b: [f32; 4]) -> bool {
 fn history_from_odometry_by_hand() {
     let phi = 0.1;
     // Straight ahead 0.1 m: one step size forward.
-    let h = action_history(&[Pose2 { x: 0.0, y: 0.0, yaw: 0.0 }, Pose2 { x: 0.1, y: 0.0, yaw: 0.0 }], phi);
+    let h = action_history(
+        &[
+            Pose2 {
+                x: 0.0,
+                y: 0.0,
+                yaw: 0.0,
+            },
+            Pose2 {
+                x: 0.1,
+                y: 0.0,
+                yaw: 0.0,
+            },
+        ],
+        phi,
+    );
     assert_eq!(h.len(), 1);
     assert!(close(h[0], [1.0, 0.0, 1.0, 0.0]), "{:?}", h[0]);
     // Facing +y (yaw π/2), moving +0.2 m in world y = 2 step sizes forward, turning 0.3 rad.
     let h = action_history(
-        &[Pose2 { x: 1.0, y: 1.0, yaw: PI / 2.0 }, Pose2 { x: 1.0, y: 1.2, yaw: PI / 2.0 + 0.3 }],
+        &[
+            Pose2 {
+                x: 1.0,
+                y: 1.0,
+                yaw: PI / 2.0,
+            },
+            Pose2 {
+                x: 1.0,
+                y: 1.2,
+                yaw: PI / 2.0 + 0.3,
+            },
+        ],
         phi,
     );
-    assert!(close(h[0], [2.0, 0.0, 0.3f32.cos(), 0.3f32.sin()]), "{:?}", h[0]);
+    assert!(
+        close(h[0], [2.0, 0.0, 0.3f32.cos(), 0.3f32.sin()]),
+        "{:?}",
+        h[0]
+    );
     // Facing +y, moving −x in the world = moving left (+y) in the robot frame.
-    let h = action_history(&[Pose2 { x: 0.0, y: 0.0, yaw: PI / 2.0 }, Pose2 { x: -0.1, y: 0.0, yaw: PI / 2.0 }], phi);
+    let h = action_history(
+        &[
+            Pose2 {
+                x: 0.0,
+                y: 0.0,
+                yaw: PI / 2.0,
+            },
+            Pose2 {
+                x: -0.1,
+                y: 0.0,
+                yaw: PI / 2.0,
+            },
+        ],
+        phi,
+    );
     assert!(close(h[0], [0.0, 1.0, 1.0, 0.0]), "{:?}", h[0]);
     // Three poses → two entries, oldest first, each in the frame of its earlier pose: facing −x
     // (yaw π), −0.05 m in world x is 0.5 step forward; then +0.1 m in world y is to the robot's
     // right (−y) while turning to yaw π/2 (Δyaw = −π/2).
     let poses = [
-        Pose2 { x: 0.0, y: 0.0, yaw: PI },
-        Pose2 { x: -0.05, y: 0.0, yaw: PI },
-        Pose2 { x: -0.05, y: 0.1, yaw: PI / 2.0 },
+        Pose2 {
+            x: 0.0,
+            y: 0.0,
+            yaw: PI,
+        },
+        Pose2 {
+            x: -0.05,
+            y: 0.0,
+            yaw: PI,
+        },
+        Pose2 {
+            x: -0.05,
+            y: 0.1,
+            yaw: PI / 2.0,
+        },
     ];
     let h = action_history(&poses, phi);
     assert_eq!(h.len(), 2);
     assert!(close(h[0], [0.5, 0.0, 1.0, 0.0]), "{:?}", h[0]);
     assert!(close(h[1], [0.0, -1.0, 0.0, -1.0]), "{:?}", h[1]);
     // Another step size (v_max 0.8, 4 Hz → φ = 0.2) halves the normalized numbers.
-    let h = action_history(&[Pose2::default(), Pose2 { x: 0.1, y: 0.0, yaw: 0.0 }], 0.2);
+    let h = action_history(
+        &[
+            Pose2::default(),
+            Pose2 {
+                x: 0.1,
+                y: 0.0,
+                yaw: 0.0,
+            },
+        ],
+        0.2,
+    );
     assert!(close(h[0], [0.5, 0.0, 1.0, 0.0]));
 }
 
@@ -333,12 +473,32 @@ fn history_from_odometry_by_hand() {
 #[test]
 fn navigator_builds_context_from_odometry() {
     let k = 3;
-    let mut nav = Navigator::new(Scripted::new(vec![0.0, 1000.0], vec![0.0; 10], k), NavConfig::default()).unwrap();
+    let mut nav = Navigator::new(
+        Scripted::new(vec![0.0, 1000.0], vec![0.0; 10], k),
+        NavConfig::default(),
+    )
+    .unwrap();
     let poses = [
-        Pose2 { x: 5.0, y: 5.0, yaw: 0.0 },
-        Pose2 { x: 5.0, y: 5.0, yaw: 0.0 },
-        Pose2 { x: 5.1, y: 5.0, yaw: 0.0 },       // 1 forward
-        Pose2 { x: 5.1, y: 5.05, yaw: PI / 4.0 }, // 0.5 left, turn π/4
+        Pose2 {
+            x: 5.0,
+            y: 5.0,
+            yaw: 0.0,
+        },
+        Pose2 {
+            x: 5.0,
+            y: 5.0,
+            yaw: 0.0,
+        },
+        Pose2 {
+            x: 5.1,
+            y: 5.0,
+            yaw: 0.0,
+        }, // 1 forward
+        Pose2 {
+            x: 5.1,
+            y: 5.05,
+            yaw: PI / 4.0,
+        }, // 0.5 left, turn π/4
     ];
     for p in poses {
         nav.step(img(), p).unwrap();
@@ -366,7 +526,10 @@ fn controller_by_hand() {
     assert!(near(c.v, 0.2) && near(c.omega, 0.0), "{c:?}");
     // Slightly left (y > 0) turns CCW: ω = atan2(0.01, 0.08)/0.25.
     let c = v([0.08, 0.01, 1.0, 0.0]);
-    assert!(near(c.v, 0.32) && near(c.omega, 0.124_354_99 / 0.25), "{c:?}");
+    assert!(
+        near(c.v, 0.32) && near(c.omega, 0.124_354_99 / 0.25),
+        "{c:?}"
+    );
     // Right turns CW.
     let c = v([0.08, -0.01, 1.0, 0.0]);
     assert!(near(c.omega, -0.124_354_99 / 0.25), "{c:?}");
@@ -390,9 +553,15 @@ fn controller_by_hand() {
     let c = v([f32::NAN, 0.0, 1.0, 0.0]);
     assert_eq!((c.v, c.omega), (0.0, 0.0));
     // Another control rate: f 2 Hz → Δt 0.5 s.
-    let slow = NavConfig { control_rate: 2.0, ..Default::default() };
+    let slow = NavConfig {
+        control_rate: 2.0,
+        ..Default::default()
+    };
     let c = velocity_command([0.1, 0.01, 1.0, 0.0], &slow);
-    assert!(near(c.v, 0.2) && near(c.omega, 0.01f32.atan2(0.1) / 0.5), "{c:?}");
+    assert!(
+        near(c.v, 0.2) && near(c.omega, 0.01f32.atan2(0.1) / 0.5),
+        "{c:?}"
+    );
 }
 
 /// The navigator's command is the controller applied to the metric waypoint.
@@ -410,7 +579,11 @@ fn decision_velocity_uses_metric_waypoint() {
             Ok(c.iter()
                 .map(|&i| Prediction {
                     distance: 50.0 - i as f32, // the last candidate is nearest, beyond τ
-                    waypoints: vec![[9.0, 9.0, 1.0, 0.0], [0.8, 0.1, 1.0, 0.0], [9.0, 9.0, 1.0, 0.0]],
+                    waypoints: vec![
+                        [9.0, 9.0, 1.0, 0.0],
+                        [0.8, 0.1, 1.0, 0.0],
+                        [9.0, 9.0, 1.0, 0.0],
+                    ],
                 })
                 .collect())
         }
@@ -420,7 +593,11 @@ fn decision_velocity_uses_metric_waypoint() {
         panic!("k = 1 navigates on the first frame");
     };
     assert_eq!((d.subgoal.node, d.subgoal.reached_node), (2, false));
-    assert!(close(d.waypoint, [0.08, 0.01, 1.0, 0.0]), "{:?}", d.waypoint);
+    assert!(
+        close(d.waypoint, [0.08, 0.01, 1.0, 0.0]),
+        "{:?}",
+        d.waypoint
+    );
     assert!((d.velocity.v - 0.32).abs() < 1e-5);
     assert!((d.velocity.omega - 0.124_354_99 / 0.25).abs() < 1e-5);
     // n ← 2, the last node of the 3-node map: the goal.

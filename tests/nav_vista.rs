@@ -37,7 +37,10 @@ const HW: usize = 64;
 
 fn image(seed: u64) -> Arc<[f32]> {
     let mut rng = SplitMix64::new(seed);
-    (0..3 * HW * HW).map(|_| rng.normal() as f32).collect::<Vec<_>>().into()
+    (0..3 * HW * HW)
+        .map(|_| rng.normal() as f32)
+        .collect::<Vec<_>>()
+        .into()
 }
 
 fn map(n: usize) -> Vec<Arc<[f32]>> {
@@ -52,7 +55,11 @@ fn setup() -> (VistaConfig, Vista, Device) {
 }
 
 fn pose(f: usize) -> Pose2 {
-    Pose2 { x: 0.08 * f as f32, y: 0.01 * (f as f32).sin(), yaw: 0.05 * f as f32 }
+    Pose2 {
+        x: 0.08 * f as f32,
+        y: 0.01 * (f as f32).sin(),
+        yaw: 0.05 * f as f32,
+    }
 }
 
 fn max_diff(a: &[Prediction], b: &[Prediction]) -> f32 {
@@ -91,10 +98,26 @@ fn encoder_runs_once_per_frame_and_node() {
                 let after = nav.predictor().stats();
                 let new_nodes = d.window.clone().filter(|n| seen_nodes.insert(*n)).count();
                 let new_frames = if decisions == 1 { k } else { 1 };
-                assert_eq!(after.frames_encoded - before.frames_encoded, new_frames, "frame {f}");
-                assert_eq!(after.nodes_encoded - before.nodes_encoded, new_nodes, "frame {f}");
-                assert_eq!(after.encoder_calls - before.encoder_calls, 1, "frame {f}: one batch");
-                assert_eq!(nav.predictor().cache().len().0, k, "only the context's frames stay");
+                assert_eq!(
+                    after.frames_encoded - before.frames_encoded,
+                    new_frames,
+                    "frame {f}"
+                );
+                assert_eq!(
+                    after.nodes_encoded - before.nodes_encoded,
+                    new_nodes,
+                    "frame {f}"
+                );
+                assert_eq!(
+                    after.encoder_calls - before.encoder_calls,
+                    1,
+                    "frame {f}: one batch"
+                );
+                assert_eq!(
+                    nav.predictor().cache().len().0,
+                    k,
+                    "only the context's frames stay"
+                );
                 if d.reached_goal {
                     break;
                 }
@@ -111,13 +134,19 @@ fn encoder_runs_once_per_frame_and_node() {
     let (cfg, model, device) = setup();
     let mut pred = VistaPredictor::new(model, &cfg, map(nodes), device).unwrap();
     pred.precompute_map().unwrap();
-    assert_eq!((pred.stats().encoder_calls, pred.stats().nodes_encoded), (1, nodes));
+    assert_eq!(
+        (pred.stats().encoder_calls, pred.stats().nodes_encoded),
+        (1, nodes)
+    );
     let mut nav = Navigator::new(pred, NavConfig::default()).unwrap();
     for f in 0..k + 2 {
         nav.step(image(f as u64), pose(f)).unwrap();
     }
     let s = nav.predictor().stats();
-    assert_eq!((s.nodes_encoded, s.frames_encoded, s.encoder_calls), (nodes, k + 2, 4));
+    assert_eq!(
+        (s.nodes_encoded, s.frames_encoded, s.encoder_calls),
+        (nodes, k + 2, 4)
+    );
 }
 
 /// Cached decode = the plain `Vista::forward` on the per-candidate batch, within 1e-5, both
@@ -127,21 +156,28 @@ fn cached_equals_uncached_forward() {
     let (cfg, model, device) = setup();
     let nodes = map(8);
     let k = cfg.context;
-    let mut cached = VistaPredictor::new(model.clone(), &cfg, nodes.clone(), device.clone()).unwrap();
+    let mut cached =
+        VistaPredictor::new(model.clone(), &cfg, nodes.clone(), device.clone()).unwrap();
     let mut naive = VistaPredictor::new(model.clone(), &cfg, nodes.clone(), device.clone())
         .unwrap()
         .with_mode(FeatureMode::Naive);
 
-    let mut poses = vec![];
-    let mut frames = vec![];
+    // A sliding context: one new frame per step.
+    let frames_at = |step: usize| -> Vec<Frame> {
+        (step..step + k)
+            .map(|i| Frame {
+                id: i as u64,
+                image: image(i as u64),
+            })
+            .collect()
+    };
+    let history_at = |step: usize| {
+        vista::nav::action_history(&(step..step + k).map(pose).collect::<Vec<_>>(), 0.1)
+    };
     for step in 0..4 {
-        // a sliding context: one new frame per step
-        let f = k + step;
-        frames = (step..f).map(|i| Frame { id: i as u64, image: image(i as u64) }).collect();
-        poses = (step..f).map(pose).collect();
         let ctx = Context {
-            frames: frames.clone(),
-            history: vista::nav::action_history(&poses, 0.1),
+            frames: frames_at(step),
+            history: history_at(step),
         };
         let candidates: Vec<usize> = (step..(step + 6).min(8)).collect();
         let a = cached.predict(&ctx, &candidates).unwrap();
@@ -149,7 +185,10 @@ fn cached_equals_uncached_forward() {
         assert_eq!(a.len(), candidates.len());
         assert_eq!(a[0].waypoints.len(), cfg.horizon);
         let diff = max_diff(&a, &b);
-        assert!(diff <= 1e-5, "step {step}: cached vs naive max diff {diff:e}");
+        assert!(
+            diff <= 1e-5,
+            "step {step}: cached vs naive max diff {diff:e}"
+        );
     }
     // The naive mode really re-encodes: (k + 1) images per candidate per step.
     assert_eq!(naive.stats().frames_encoded, k * (6 + 6 + 6 + 5));
@@ -157,17 +196,30 @@ fn cached_equals_uncached_forward() {
 
     // By hand: the last step's context against nodes 3..=7 through Vista::forward.
     let candidates: Vec<usize> = (3..8).collect();
-    let history = vista::nav::action_history(&poses, 0.1);
-    let ctx = Context { frames: frames.clone(), history: history.clone() };
+    let (frames, history) = (frames_at(3), history_at(3));
+    let ctx = Context {
+        frames: frames.clone(),
+        history: history.clone(),
+    };
     let got = cached.predict(&ctx, &candidates).unwrap();
     let b = candidates.len();
-    let obs: Vec<f32> = (0..b).flat_map(|_| frames.iter().flat_map(|f| f.image.iter().copied())).collect();
-    let goal: Vec<f32> = candidates.iter().flat_map(|&c| nodes[c].iter().copied()).collect();
-    let hist: Vec<f32> = (0..b).flat_map(|_| history.iter().flatten().copied()).collect();
+    let obs: Vec<f32> = (0..b)
+        .flat_map(|_| frames.iter().flat_map(|f| f.image.iter().copied()))
+        .collect();
+    let goal: Vec<f32> = candidates
+        .iter()
+        .flat_map(|&c| nodes[c].iter().copied())
+        .collect();
+    let hist: Vec<f32> = (0..b)
+        .flat_map(|_| history.iter().flatten().copied())
+        .collect();
     let out = model.forward(
         Tensor::from_data(TensorData::new(obs, [b, k, 3, HW, HW]), &device),
         Tensor::from_data(TensorData::new(goal, [b, 3, HW, HW]), &device),
-        Some(Tensor::from_data(TensorData::new(hist, [b, k - 1, 4]), &device)),
+        Some(Tensor::from_data(
+            TensorData::new(hist, [b, k - 1, 4]),
+            &device,
+        )),
         1.0,
     );
     let dist = out.distance.to_data().to_vec::<f32>().unwrap();
@@ -187,7 +239,9 @@ fn cached_equals_uncached_forward() {
     let diff = max_diff(&got, &want);
     assert!(diff <= 1e-5, "cached vs Vista::forward max diff {diff:e}");
     // Different candidates really give different predictions (the test can fail).
-    assert!((got[0].distance - got[1].distance).abs() > 0.0 || got[0].waypoints != got[1].waypoints);
+    assert!(
+        (got[0].distance - got[1].distance).abs() > 0.0 || got[0].waypoints != got[1].waypoints
+    );
 }
 
 /// A whole navigation run gives the same decisions with and without the cache.
@@ -196,12 +250,17 @@ fn navigation_cached_matches_naive() {
     let (cfg, model, device) = setup();
     let nodes = map(7);
     let mk = |mode| {
-        let p = VistaPredictor::new(model.clone(), &cfg, nodes.clone(), device.clone()).unwrap().with_mode(mode);
+        let p = VistaPredictor::new(model.clone(), &cfg, nodes.clone(), device.clone())
+            .unwrap()
+            .with_mode(mode);
         Navigator::new(p, NavConfig::default()).unwrap()
     };
     let (mut a, mut b) = (mk(FeatureMode::Cached), mk(FeatureMode::Naive));
     for f in 0..cfg.context + 4 {
-        let (ra, rb) = (a.step(image(f as u64), pose(f)), b.step(image(f as u64), pose(f)));
+        let (ra, rb) = (
+            a.step(image(f as u64), pose(f)),
+            b.step(image(f as u64), pose(f)),
+        );
         match (ra.unwrap(), rb.unwrap()) {
             (StepOutcome::Warmup { .. }, StepOutcome::Warmup { .. }) => {}
             (StepOutcome::Navigate(x), StepOutcome::Navigate(y)) => {
@@ -228,11 +287,16 @@ fn bad_images_are_errors() {
     // a map node of the wrong size
     let mut m = map(3);
     m[1] = vec![0.0f32; 10].into();
-    let err = VistaPredictor::new(model.clone(), &cfg, m, device.clone()).err().expect("refused");
+    let err = VistaPredictor::new(model.clone(), &cfg, m, device.clone())
+        .err()
+        .expect("refused");
     assert!(format!("{err:#}").contains("map node 1"), "{err:#}");
     assert!(VistaPredictor::new(model.clone(), &cfg, vec![], device.clone()).is_err());
     // a config that does not match the model
-    let other = VistaConfig { context: 3, ..tiny_config() };
+    let other = VistaConfig {
+        context: 3,
+        ..tiny_config()
+    };
     assert!(VistaPredictor::new(model.clone(), &other, map(3), device.clone()).is_err());
     // a camera frame of the wrong size: an error from step, not a panic
     let pred = VistaPredictor::new(model, &cfg, map(3), device).unwrap();
@@ -241,12 +305,20 @@ fn bad_images_are_errors() {
         nav.step(image(f as u64), pose(f)).unwrap();
     }
     let err = nav.step(vec![0.0f32; 7].into(), pose(9)).unwrap_err();
-    assert!(format!("{err:#}").contains("expected a preprocessed planar"), "{err:#}");
+    assert!(
+        format!("{err:#}").contains("expected a preprocessed planar"),
+        "{err:#}"
+    );
     // out-of-map candidates
     let (cfg, model, device) = setup();
     let mut pred = VistaPredictor::new(model, &cfg, map(3), device).unwrap();
     let ctx = Context {
-        frames: (0..cfg.context).map(|i| Frame { id: i as u64, image: image(i as u64) }).collect(),
+        frames: (0..cfg.context)
+            .map(|i| Frame {
+                id: i as u64,
+                image: image(i as u64),
+            })
+            .collect(),
         history: vec![[0.0, 0.0, 1.0, 0.0]; cfg.context - 1],
     };
     assert!(pred.predict(&ctx, &[0, 3]).is_err());

@@ -65,7 +65,11 @@ impl FeatureCache {
 
     /// Number of cached (frames, nodes).
     pub fn len(&self) -> (usize, usize) {
-        let frames = self.entries.keys().filter(|k| matches!(k, Key::Frame(_))).count();
+        let frames = self
+            .entries
+            .keys()
+            .filter(|k| matches!(k, Key::Frame(_)))
+            .count();
         (frames, self.entries.len() - frames)
     }
 
@@ -98,11 +102,17 @@ impl FeatureCache {
         let enc = encode(&missing)?;
         let [m, t, d] = enc.tokens.dims();
         if m != missing.len() {
-            bail!("encoder returned {m} token blocks for {} images", missing.len());
+            bail!(
+                "encoder returned {m} token blocks for {} images",
+                missing.len()
+            );
         }
         if let Some(g) = self.grid {
             if g != enc.grid {
-                bail!("encoder grid {:?} differs from the cached grid {g:?}", enc.grid);
+                bail!(
+                    "encoder grid {:?} differs from the cached grid {g:?}",
+                    enc.grid
+                );
             }
         }
         self.grid = Some(enc.grid);

@@ -85,7 +85,10 @@ impl NavConfig {
         positive("max_angular_velocity", self.max_angular_velocity)?;
         positive("control_rate", self.control_rate)?;
         if !self.close_threshold.is_finite() {
-            bail!("nav config: close_threshold must be finite, got {}", self.close_threshold);
+            bail!(
+                "nav config: close_threshold must be finite, got {}",
+                self.close_threshold
+            );
         }
         if self.goal_node < -1 {
             bail!(

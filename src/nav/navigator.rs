@@ -118,7 +118,10 @@ pub fn select_subgoal(start: usize, distances: &[f32], tau: f32, goal: usize) ->
     let mut argmin = 0;
     for (i, &d) in distances.iter().enumerate() {
         if !d.is_finite() {
-            bail!("predicted distance for node {} is not finite ({d})", start + i);
+            bail!(
+                "predicted distance for node {} is not finite ({d})",
+                start + i
+            );
         }
         if d < distances[argmin] {
             argmin = i;
@@ -127,7 +130,10 @@ pub fn select_subgoal(start: usize, distances: &[f32], tau: f32, goal: usize) ->
     let min_distance = distances[argmin];
     let reached_node = min_distance <= tau;
     let (slot, closest_node) = if reached_node {
-        ((argmin + 1).min(distances.len() - 1), (start + argmin + 1).min(goal))
+        (
+            (argmin + 1).min(distances.len() - 1),
+            (start + argmin + 1).min(goal),
+        )
     } else {
         (argmin, start + argmin)
     };
@@ -165,7 +171,10 @@ pub struct Decision {
 pub enum StepOutcome {
     /// Fewer than k frames seen so far: nothing is predicted, as in the deployment code, which
     /// waits for a full context queue. The robot should stay still.
-    Warmup { frames: usize, needed: usize },
+    Warmup {
+        frames: usize,
+        needed: usize,
+    },
     Navigate(Decision),
 }
 
@@ -283,7 +292,12 @@ impl<P: Predictor> Navigator<P> {
             );
         }
         let distances: Vec<f32> = preds.iter().map(|p| p.distance).collect();
-        let subgoal = select_subgoal(*window.start(), &distances, self.config.close_threshold, self.goal)?;
+        let subgoal = select_subgoal(
+            *window.start(),
+            &distances,
+            self.config.close_threshold,
+            self.goal,
+        )?;
         let wps = &preds[subgoal.slot].waypoints;
         let w = self.config.waypoint_index;
         let Some(&wn) = wps.get(w) else {

@@ -33,7 +33,12 @@ pub struct VistaPredictor {
 impl VistaPredictor {
     /// `map`: one preprocessed planar `[3, H, W]` image per node, H × W = `config.image_size`.
     /// `config` must be the one `model` was built from (the model does not store image sizes).
-    pub fn new(model: Vista, config: &VistaConfig, map: Vec<Arc<[f32]>>, device: Device) -> Result<Self> {
+    pub fn new(
+        model: Vista,
+        config: &VistaConfig,
+        map: Vec<Arc<[f32]>>,
+        device: Device,
+    ) -> Result<Self> {
         if config.context != model.context() || config.horizon != model.horizon() {
             bail!(
                 "config (context {}, horizon {}) does not match the model (context {}, horizon {})",
@@ -119,19 +124,30 @@ impl VistaPredictor {
     fn check(&self, context: &Context, candidates: &[usize]) -> Result<()> {
         let k = self.model.context();
         if context.frames.len() != k {
-            bail!("the model needs {k} context frames, got {}", context.frames.len());
+            bail!(
+                "the model needs {k} context frames, got {}",
+                context.frames.len()
+            );
         }
         if context.history.len() + 1 != k {
-            bail!("the model needs {} history steps, got {}", k - 1, context.history.len());
+            bail!(
+                "the model needs {} history steps, got {}",
+                k - 1,
+                context.history.len()
+            );
         }
         if candidates.is_empty() {
             bail!("no candidate nodes to predict");
         }
         if let Some(&bad) = candidates.iter().find(|&&c| c >= self.map.len()) {
-            bail!("candidate node {bad} is outside the map of {} nodes", self.map.len());
+            bail!(
+                "candidate node {bad} is outside the map of {} nodes",
+                self.map.len()
+            );
         }
         for f in &context.frames {
-            check_image(&f.image, self.image_size).map_err(|e| e.context(format!("frame {}", f.id)))?;
+            check_image(&f.image, self.image_size)
+                .map_err(|e| e.context(format!("frame {}", f.id)))?;
         }
         if let Some(h) = context.history.iter().flatten().find(|v| !v.is_finite()) {
             bail!("action history contains a non-finite value ({h})");
@@ -139,17 +155,25 @@ impl VistaPredictor {
         Ok(())
     }
 
-    fn history(&self, context: &Context, b: usize) -> Tensor<3> {
+    /// `[B, k − 1, 4]`, the same history for every candidate; None for k = 1 (no steps).
+    fn history(&self, context: &Context, b: usize) -> Option<Tensor<3>> {
         let nh = context.history.len();
+        if nh == 0 {
+            return None;
+        }
         let flat: Vec<f32> = context.history.iter().flatten().copied().collect();
-        Tensor::<3>::from_data(TensorData::new(flat, [1, nh, 4]), &self.device).repeat_dim(0, b)
+        Some(
+            Tensor::<3>::from_data(TensorData::new(flat, [1, nh, 4]), &self.device)
+                .repeat_dim(0, b),
+        )
     }
 
     fn predict_cached(&mut self, context: &Context, candidates: &[usize]) -> Result<VistaOutput> {
         let frame_keys: Vec<Key> = context.frames.iter().map(|f| Key::Frame(f.id)).collect();
         let node_keys: Vec<Key> = candidates.iter().map(|&c| Key::Node(c)).collect();
         let all: Vec<Key> = frame_keys.iter().chain(&node_keys).copied().collect();
-        let frames: Vec<(u64, &Arc<[f32]>)> = context.frames.iter().map(|f| (f.id, &f.image)).collect();
+        let frames: Vec<(u64, &Arc<[f32]>)> =
+            context.frames.iter().map(|f| (f.id, &f.image)).collect();
         // Only one encoder call per step, even when frames and nodes are both new.
         let ensured = self.ensure(&all, &frames);
         let ids: Vec<u64> = context.frames.iter().map(|f| f.id).collect();
@@ -160,12 +184,15 @@ impl VistaPredictor {
         let obs = self.cache.stack(&frame_keys)?; // [k, T, d]
         let goals = self.cache.stack(&node_keys)?; // [B, T, d]
         let [k, t, d] = obs.dims();
-        let grid = self.cache.grid().ok_or_else(|| anyhow::anyhow!("feature cache is empty"))?;
+        let grid = self
+            .cache
+            .grid()
+            .ok_or_else(|| anyhow::anyhow!("feature cache is empty"))?;
         let obs = obs.unsqueeze_dim::<4>(0).repeat_dim(0, b); // [B, k, T, d]
         let goals = goals.reshape([b, 1, t, d]);
         let tokens = Tensor::cat(vec![obs, goals], 1); // [B, k + 1, T, d]
         debug_assert_eq!(tokens.dims(), [b, k + 1, t, d]);
-        Ok(self.model.decode(tokens, grid, Some(self.history(context, b))))
+        Ok(self.model.decode(tokens, grid, self.history(context, b)))
     }
 
     fn predict_naive(&mut self, context: &Context, candidates: &[usize]) -> Result<VistaOutput> {
@@ -181,7 +208,7 @@ impl VistaPredictor {
         self.naive_stats.encoder_calls += 1;
         self.naive_stats.frames_encoded += b * k;
         self.naive_stats.nodes_encoded += b;
-        Ok(self.model.forward(obs, goal, Some(self.history(context, b)), 1.0))
+        Ok(self.model.forward(obs, goal, self.history(context, b), 1.0))
     }
 }
 
@@ -208,8 +235,18 @@ impl Predictor for VistaPredictor {
 /// "no heading change", which the controller only uses for a waypoint at the robot itself.
 fn to_predictions(out: &VistaOutput) -> Result<Vec<Prediction>> {
     let [b, l, a] = out.action.dims();
-    let dist = out.distance.to_data().convert::<f32>().to_vec::<f32>().map_err(|e| anyhow::anyhow!("{e:?}"))?;
-    let act = out.action.to_data().convert::<f32>().to_vec::<f32>().map_err(|e| anyhow::anyhow!("{e:?}"))?;
+    let dist = out
+        .distance
+        .to_data()
+        .convert::<f32>()
+        .to_vec::<f32>()
+        .map_err(|e| anyhow::anyhow!("{e:?}"))?;
+    let act = out
+        .action
+        .to_data()
+        .convert::<f32>()
+        .to_vec::<f32>()
+        .map_err(|e| anyhow::anyhow!("{e:?}"))?;
     Ok((0..b)
         .map(|i| Prediction {
             distance: dist[i],
