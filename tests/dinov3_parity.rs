@@ -25,19 +25,38 @@ fn tiny_model_matches_transformers_layer_by_layer() {
     for (name, device) in cpu_devices() {
         let model = tiny_model(&device);
         let mut hidden = Vec::new();
-        let out = model.forward_with(io["pixel_values"].to_tensor(&device), 1.0, Some(&mut hidden));
+        let out = model.forward_with(
+            io["pixel_values"].to_tensor(&device),
+            1.0,
+            Some(&mut hidden),
+        );
         assert_eq!(out.grid, (2, 3), "non-square grid");
         for (i, h) in hidden.iter().enumerate() {
             let want = &io[&format!("hidden_states.{i}")];
-            assert_close(&format!("{name} hidden_states.{i}"), &HostTensor::from_tensor(h), want, 1e-4);
+            assert_close(
+                &format!("{name} hidden_states.{i}"),
+                &HostTensor::from_tensor(h),
+                want,
+                1e-4,
+            );
         }
         assert_eq!(hidden.len(), tiny_config().num_hidden_layers + 1);
         let got = HostTensor::from_tensor(&out.last_hidden_state);
-        assert_close(&format!("{name} last_hidden_state"), &got, &io["last_hidden_state"], 1e-4);
+        assert_close(
+            &format!("{name} last_hidden_state"),
+            &got,
+            &io["last_hidden_state"],
+            1e-4,
+        );
 
         let sq = model.forward(io["pixel_values_sq"].to_tensor(&device));
         let got = HostTensor::from_tensor(&sq.last_hidden_state);
-        assert_close(&format!("{name} square"), &got, &io["last_hidden_state_sq"], 1e-4);
+        assert_close(
+            &format!("{name} square"),
+            &got,
+            &io["last_hidden_state_sq"],
+            1e-4,
+        );
     }
 }
 
@@ -63,16 +82,33 @@ fn full_vits16_shape_matches_transformers_with_seeded_weights() {
         assert_eq!(weights.len(), 211, "ViT-S/16 has 211 tensors");
         let count: usize = weights.values().map(|t| t.data.len()).sum();
         assert_eq!(count, 21_596_544, "ViT-S/16 parameter count");
-        for (tensor, values) in probe.as_object().unwrap() {
+        assert_eq!(probe["seed"], 20261213);
+        for (tensor, values) in probe["tensors"].as_object().unwrap() {
             let want: Vec<f32> = values
                 .as_array()
                 .unwrap()
                 .iter()
                 .map(|v| v.as_f64().unwrap() as f32)
                 .collect();
-            assert_eq!(&weights[tensor].data[..want.len()], &want[..], "generator stream of {tensor}");
+            if tensor == "pixel_values" {
+                continue;
+            }
+            assert_eq!(
+                &weights[tensor].data[..want.len()],
+                &want[..],
+                "generator stream of {tensor}"
+            );
         }
-        let model = cfg.init(&device).load_tensors(&weights, true, "seeded").unwrap();
+        // The input image comes from the same generator: (2u − 1)·√3 on the stream "pixel_values".
+        let mut g = vista::rng::SplitMix64::named(20261213, "pixel_values");
+        let pixels: Vec<f32> = (0..3 * 192 * 192)
+            .map(|_| ((2.0 * g.next_f64() - 1.0) * 3f64.sqrt()) as f32)
+            .collect();
+        assert_eq!(pixels, io["pixel_values"].data, "input stream");
+        let model = cfg
+            .init(&device)
+            .load_tensors(&weights, true, "seeded")
+            .unwrap();
         let out = model.forward(io["pixel_values"].to_tensor(&device));
         let got = HostTensor::from_tensor(&out.last_hidden_state);
         let want = &io["last_hidden_state"];

@@ -8,7 +8,9 @@ use burn::tensor::Device;
 use vista::model::weights::{read_safetensors, HostTensor};
 
 pub fn fixture(rel: &str) -> PathBuf {
-    Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/fixtures").join(rel)
+    Path::new(env!("CARGO_MANIFEST_DIR"))
+        .join("tests/fixtures")
+        .join(rel)
 }
 
 pub fn load_fixture(rel: &str) -> BTreeMap<String, HostTensor> {
@@ -19,7 +21,11 @@ pub fn load_fixture(rel: &str) -> BTreeMap<String, HostTensor> {
 
 /// The CPU backends every numeric test runs on.
 pub fn cpu_devices() -> Vec<(&'static str, Device)> {
-    vec![("flex", Device::flex()), ("ndarray", Device::ndarray())]
+    use vista::backend::Backend;
+    vec![
+        ("flex", Backend::Flex.device().unwrap()),
+        ("ndarray", Backend::Ndarray.device().unwrap()),
+    ]
 }
 
 pub fn max_abs_diff(a: &[f32], b: &[f32]) -> f32 {
