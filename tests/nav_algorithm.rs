@@ -117,7 +117,7 @@ fn window_is_up_to_2r_plus_2_and_clamped() {
     assert_eq!(candidate_window(18, 2, 20), 16..=20); // 5, clamped at the goal
     assert_eq!(candidate_window(20, 2, 20), 18..=20); // 3
     assert_eq!(candidate_window(0, 2, 0), 0..=0);
-    assert_eq!(candidate_window(0, 4, 20).count(), 5);
+    assert_eq!(candidate_window(0, 4, 20), 0..=5); // ViNT's r = 4, clamped at 0
     assert_eq!(candidate_window(9, 4, 20).count(), 10); // 2r + 2 with the ViNT radius
     for n in 0..=20 {
         assert!(candidate_window(n, 2, 20).count() <= 6);
@@ -473,8 +473,9 @@ fn history_from_odometry_by_hand() {
 #[test]
 fn navigator_builds_context_from_odometry() {
     let k = 3;
+    // Every node is farther than τ, so the run never stops and each frame is a prediction.
     let mut nav = Navigator::new(
-        Scripted::new(vec![0.0, 1000.0], vec![0.0; 10], k),
+        Scripted::new(vec![1000.0, 2000.0, 3000.0], vec![0.0; 10], k),
         NavConfig::default(),
     )
     .unwrap();

@@ -222,8 +222,8 @@ fn cached_equals_uncached_forward() {
         )),
         1.0,
     );
-    let dist = out.distance.to_data().to_vec::<f32>().unwrap();
-    let act = out.action.to_data().to_vec::<f32>().unwrap();
+    let dist = out.distance.to_data().try_into_vec_as::<f32>().unwrap();
+    let act = out.action.to_data().try_into_vec_as::<f32>().unwrap();
     let l = cfg.horizon;
     let want: Vec<Prediction> = (0..b)
         .map(|i| Prediction {

@@ -238,14 +238,12 @@ fn to_predictions(out: &VistaOutput) -> Result<Vec<Prediction>> {
     let dist = out
         .distance
         .to_data()
-        .convert::<f32>()
-        .to_vec::<f32>()
+        .try_into_vec_as::<f32>()
         .map_err(|e| anyhow::anyhow!("{e:?}"))?;
     let act = out
         .action
         .to_data()
-        .convert::<f32>()
-        .to_vec::<f32>()
+        .try_into_vec_as::<f32>()
         .map_err(|e| anyhow::anyhow!("{e:?}"))?;
     Ok((0..b)
         .map(|i| Prediction {
