@@ -7,6 +7,7 @@ pub mod backend;
 pub mod data;
 pub mod geometry;
 pub mod model;
+pub mod nav;
 pub mod preprocess;
 pub mod rng;
 pub mod train;
