@@ -71,6 +71,8 @@ enum Command {
         #[arg(long)]
         png: Option<PathBuf>,
     },
+    /// Generate the synthetic navigation world in this same layout (with its data config).
+    Synth(vista::data::synth::SynthArgs),
     /// Write seeded train/test splits (80/20) for a dataset.
     Split {
         root: PathBuf,
@@ -139,7 +141,12 @@ fn load_configs(
 }
 
 fn run(cli: Cli) -> Result<ExitCode> {
+    if let Command::Synth(args) = &cli.command {
+        out!("{}", vista::data::synth::run(args)?);
+        return Ok(ExitCode::SUCCESS);
+    }
     let root = match &cli.command {
+        Command::Synth(args) => args.out.clone(),
         Command::Check { root, .. }
         | Command::Stats { root, .. }
         | Command::Sample { root, .. }
@@ -262,6 +269,7 @@ fn run(cli: Cli) -> Result<ExitCode> {
             );
             Ok(ExitCode::SUCCESS)
         }
+        Command::Synth(_) => unreachable!("handled before the data config is read"),
     }
 }
 
