@@ -42,3 +42,41 @@ fn golden_one_frame() {
 fn golden_large_out_of_frame_payload() {
     check("golden_large", 4500);
 }
+
+/// The project's own reader decodes the golden pickles (numpy's bytes) to the known arrays.
+#[test]
+fn project_reader_decodes_numpy_golden_pickles() {
+    for (name, t) in [("golden_small", 3), ("golden", 200), ("golden_large", 4500)] {
+        let path = std::path::PathBuf::from(format!(
+            "{}/tests/fixtures/synth/{name}.pkl",
+            env!("CARGO_MANIFEST_DIR")
+        ));
+        let (pos, yaw) = vista::data::trajectory::read_traj_data(&path)
+            .unwrap_or_else(|e| panic!("{name}: {e}"));
+        assert_eq!((pos, yaw), arrays(t), "{name}");
+    }
+}
+
+/// A generated world loads through the data config, the trajectory reader and the sample
+/// index exactly as a real GNM folder does.
+#[test]
+fn generated_world_loads_through_the_data_pipeline() {
+    use vista::data::{DataConfig, SampleConfig, SampleIndex, Split};
+    let dir = tempfile::tempdir().unwrap();
+    let root = dir.path().join("synth");
+    let mut args = vista::data::synth::SynthArgs::new(&root, vista::data::synth::Preset::Tiny);
+    args.seed = 11;
+    vista::data::synth::run(&args).unwrap();
+    let data = DataConfig::from_file(&root.join(vista::data::DEFAULT_CONFIG_NAME)).unwrap();
+    assert_eq!(data.datasets.len(), 3);
+    let (index, problems) =
+        SampleIndex::build(&root, &data, &SampleConfig::default(), Split::All).unwrap();
+    assert!(problems.is_empty(), "{problems:?}");
+    assert!(!index.is_empty());
+    for i in [0, index.len() / 2, index.len() - 1] {
+        let key = index.draw(3, 0, i);
+        let s = index.get(&key).unwrap();
+        assert!(s.obs_images.iter().chain([&s.goal_image]).all(|p| p.is_file()));
+        assert!(s.phi > 0.0 && s.distance.is_finite());
+    }
+}
