@@ -76,7 +76,11 @@ fn generated_world_loads_through_the_data_pipeline() {
     for i in [0, index.len() / 2, index.len() - 1] {
         let key = index.draw(3, 0, i);
         let s = index.get(&key).unwrap();
-        assert!(s.obs_images.iter().chain([&s.goal_image]).all(|p| p.is_file()));
+        assert!(s
+            .obs_images
+            .iter()
+            .chain([&s.goal_image])
+            .all(|p| p.is_file()));
         assert!(s.phi > 0.0 && s.distance.is_finite());
     }
 }

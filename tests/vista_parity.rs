@@ -197,3 +197,30 @@ fn decoder_rope_scores_depend_only_on_relative_position() {
     let other = score((0, 0), (2, 1));
     assert!(max_abs_diff(&other, &base) > 1e-3);
 }
+
+#[test]
+fn one_safetensors_file_rebuilds_the_model() {
+    let device = Device::flex();
+    let cfg = tiny_config(false);
+    let model = tiny_model(&device, false);
+    let (tensors, meta) = model.to_safetensors_parts(&cfg);
+    let dir = tempfile::tempdir().unwrap();
+    let path = dir.path().join("model.safetensors");
+    weights::write_safetensors(&path, &tensors, &meta, weights::Precision::F32).unwrap();
+    let (again, cfg2) = Vista::from_safetensors(&path, &device).unwrap();
+    assert_eq!(cfg2, cfg);
+    assert_eq!(weights::collect(&again), tensors);
+    // A plain weight file without the config is refused with the reason.
+    weights::write_safetensors(
+        &path,
+        &tensors,
+        &Default::default(),
+        weights::Precision::F32,
+    )
+    .unwrap();
+    let err = Vista::from_safetensors(&path, &device)
+        .err()
+        .unwrap()
+        .to_string();
+    assert!(err.contains("vista.model_config"), "{err}");
+}

@@ -269,3 +269,51 @@ impl Vista {
         self.horizon
     }
 }
+
+/// safetensors metadata key holding the [`VistaConfig`] as JSON, so one exported file
+/// rebuilds the model.
+pub const META_MODEL_CONFIG: &str = "vista.model_config";
+
+impl Vista {
+    /// The weights (PyTorch layout) and metadata for a deployment file.
+    pub fn to_safetensors_parts(
+        &self,
+        config: &VistaConfig,
+    ) -> (super::weights::TensorMap, super::weights::Metadata) {
+        let mut meta = super::weights::Metadata::new();
+        meta.insert("format".into(), "pt".into());
+        meta.insert(
+            META_MODEL_CONFIG.into(),
+            serde_json::to_string(config).expect("config serializes"),
+        );
+        (super::weights::collect(self), meta)
+    }
+
+    /// Rebuilds a model from a `model.safetensors` written by training or `vista-export`
+    /// (its config is in the metadata), loading the weights strictly.
+    pub fn from_safetensors(
+        path: &std::path::Path,
+        device: &Device,
+    ) -> Result<(Vista, VistaConfig), super::weights::WeightsError> {
+        let (tensors, meta) = super::weights::read_safetensors(path)?;
+        let bad = |message: String| super::weights::WeightsError::Format {
+            path: path.to_path_buf(),
+            message,
+        };
+        let json = meta.get(META_MODEL_CONFIG).ok_or_else(|| {
+            bad(format!(
+                "no `{META_MODEL_CONFIG}` metadata (not a VISTA checkpoint)"
+            ))
+        })?;
+        let config: VistaConfig =
+            serde_json::from_str(json).map_err(|e| bad(format!("{META_MODEL_CONFIG}: {e}")))?;
+        config.validate().map_err(bad)?;
+        let model = super::weights::load(
+            config.init(device),
+            &tensors,
+            true,
+            &path.display().to_string(),
+        )?;
+        Ok((model, config))
+    }
+}

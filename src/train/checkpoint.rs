@@ -27,8 +27,8 @@ pub const MODEL_FILE: &str = "model.safetensors";
 pub const OPTIMIZER_FILE: &str = "optimizer.safetensors";
 pub const STATE_FILE: &str = "state.json";
 
-/// Metadata keys of a deployment `model.safetensors`: one file rebuilds the model.
-pub const META_MODEL_CONFIG: &str = "vista.model_config";
+/// Metadata key of the training config in a checkpoint's `model.safetensors` (the model config
+/// is under [`crate::model::vista::META_MODEL_CONFIG`]).
 pub const META_TRAIN_CONFIG: &str = "vista.train_config";
 
 /// Everything besides tensors that resuming needs.
