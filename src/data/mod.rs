@@ -9,8 +9,10 @@
 //!
 //! Plain data only: nothing here knows about tensors, the model or the trainer.
 
+pub mod batch;
 pub mod check;
 pub mod config;
+pub mod loader;
 pub mod pickle;
 pub mod sample;
 pub mod split;

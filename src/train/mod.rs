@@ -1,4 +1,9 @@
+//! Training: the loss, PyTorch-exact AdamW with global clipping, the timm-style schedule,
+//! atomic checkpoints, the configuration and the loop.
+
 pub mod checkpoint;
+pub mod config;
 pub mod loss;
 pub mod optim;
 pub mod schedule;
+pub mod trainer;

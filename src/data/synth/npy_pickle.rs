@@ -57,11 +57,11 @@ impl Framer {
         match v {
             0..=255 => self.op(&[b'K', v as u8]),
             256..=65535 => {
-                self.op(&[b'M']);
+                self.op(b"M");
                 self.op(&(v as u16).to_le_bytes());
             }
             _ => {
-                self.op(&[b'J']);
+                self.op(b"J");
                 self.op(&(v as i32).to_le_bytes());
             }
         }

@@ -1,0 +1,198 @@
+//! The training configuration (`configs/*.toml`): every field has the paper's default and is
+//! documented in `configs/README.md`; unknown fields are rejected with their name.
+
+use std::path::{Path, PathBuf};
+
+use serde::{Deserialize, Serialize};
+
+use super::loss::LossConfig;
+use super::optim::AdamWConfig;
+use super::schedule::ScheduleConfig;
+use crate::backend::Backend;
+use crate::data::loader::LoaderConfig;
+use crate::data::SampleConfig;
+use crate::model::vista::VistaConfig;
+
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct TrainConfig {
+    /// Name of the run folder under `train.out_dir`.
+    pub run_name: String,
+    /// The one seed every random draw derives from (data order, augmentation, RoPE jitter,
+    /// dropout, initialization).
+    pub seed: u64,
+    pub backend: Backend,
+    /// Initialize the encoder from a Hugging Face folder or Hub id (else random).
+    pub init_encoder: Option<String>,
+    pub data: DataSection,
+    pub model: VistaConfig,
+    pub optim: OptimSection,
+    pub loss: LossConfig,
+    pub train: LoopSection,
+}
+
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct DataSection {
+    /// Data root holding the dataset folders and `data_splits/`.
+    pub root: PathBuf,
+    /// Data config; default `<root>/data_config.toml`.
+    pub config: Option<PathBuf>,
+    /// Generate the synthetic world (this preset) into `root` when it holds no data config.
+    pub synth_preset: Option<String>,
+    pub sample: SampleConfig,
+    pub loader: LoaderConfig,
+}
+
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct OptimSection {
+    /// Base learning rate of the decoder, projector, history MLP and heads.
+    pub lr: f64,
+    /// The encoder's learning rate as a multiple of `lr` (paper: 0.1).
+    pub encoder_lr_mult: f64,
+    /// Do not train the encoder at all.
+    pub freeze_encoder: bool,
+    /// Global gradient-norm clipping (`clip_grad_norm_`); 0 disables it.
+    pub clip_grad_norm: f64,
+    pub adamw: AdamWConfig,
+    pub schedule: ScheduleConfig,
+}
+
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct LoopSection {
+    /// Samples per optimizer step (the paper: 192).
+    pub batch_size: usize,
+    /// Samples per forward/backward; `batch_size` must be a multiple. Gradients of the
+    /// micro-batches are accumulated, so a small GPU can reach the paper's batch.
+    pub micro_batch_size: usize,
+    pub epochs: u64,
+    /// Stop after this many optimizer steps (the schedule still spans `epochs`).
+    pub max_steps: Option<u64>,
+    /// Checkpoint every N steps besides every epoch end.
+    pub checkpoint_every_steps: Option<u64>,
+    /// Committed checkpoints kept (plus the best).
+    pub keep_last: usize,
+    /// Evaluate on every dataset's test split at each epoch end.
+    pub eval: bool,
+    /// Cap on test samples per dataset per evaluation.
+    pub eval_max_samples: Option<usize>,
+    pub out_dir: PathBuf,
+    /// Print a plain progress line every N steps when stdout is not a terminal.
+    pub log_every: u64,
+}
+
+impl Default for TrainConfig {
+    fn default() -> Self {
+        Self {
+            run_name: "vista".into(),
+            seed: 0,
+            backend: Backend::Flex,
+            init_encoder: None,
+            data: DataSection::default(),
+            model: VistaConfig::default(),
+            optim: OptimSection::default(),
+            loss: LossConfig::default(),
+            train: LoopSection::default(),
+        }
+    }
+}
+
+impl Default for DataSection {
+    fn default() -> Self {
+        Self {
+            root: PathBuf::from("datasets/gnm"),
+            config: None,
+            synth_preset: None,
+            sample: SampleConfig::default(),
+            loader: LoaderConfig::default(),
+        }
+    }
+}
+
+impl Default for OptimSection {
+    fn default() -> Self {
+        Self {
+            lr: 3e-4,
+            encoder_lr_mult: 0.1,
+            freeze_encoder: false,
+            clip_grad_norm: 1.0,
+            adamw: AdamWConfig::default(),
+            schedule: ScheduleConfig::default(),
+        }
+    }
+}
+
+impl Default for LoopSection {
+    fn default() -> Self {
+        Self {
+            batch_size: 192,
+            micro_batch_size: 192,
+            epochs: 10,
+            max_steps: None,
+            checkpoint_every_steps: None,
+            keep_last: 3,
+            eval: true,
+            eval_max_samples: None,
+            out_dir: PathBuf::from("checkpoints"),
+            log_every: 1,
+        }
+    }
+}
+
+impl TrainConfig {
+    /// Parses a TOML file; errors name the file and the offending field.
+    pub fn from_file(path: &Path) -> anyhow::Result<Self> {
+        let text = std::fs::read_to_string(path)
+            .map_err(|e| anyhow::anyhow!("cannot read {}: {e}", path.display()))?;
+        let cfg: Self =
+            toml::from_str(&text).map_err(|e| anyhow::anyhow!("{}: {e}", path.display()))?;
+        cfg.validate()
+            .map_err(|e| anyhow::anyhow!("{}: {e}", path.display()))?;
+        Ok(cfg)
+    }
+
+    pub fn validate(&self) -> Result<(), String> {
+        self.model.validate()?;
+        let t = &self.train;
+        if t.micro_batch_size == 0 || t.batch_size == 0 {
+            return Err("train.batch_size and train.micro_batch_size must be ≥ 1".into());
+        }
+        if !t.batch_size.is_multiple_of(t.micro_batch_size) {
+            return Err(format!(
+                "train.batch_size {} must be a multiple of train.micro_batch_size {}",
+                t.batch_size, t.micro_batch_size
+            ));
+        }
+        if self.model.context != self.data.sample.context
+            || self.model.horizon != self.data.sample.horizon
+        {
+            return Err(format!(
+                "model.context/horizon ({}, {}) must equal data.sample.context/horizon ({}, {})",
+                self.model.context,
+                self.model.horizon,
+                self.data.sample.context,
+                self.data.sample.horizon
+            ));
+        }
+        if self.data.loader.image_size != self.model.image_size {
+            return Err(format!(
+                "data.loader.image_size {:?} must equal model.image_size {:?}",
+                self.data.loader.image_size, self.model.image_size
+            ));
+        }
+        Ok(())
+    }
+
+    pub fn run_dir(&self) -> PathBuf {
+        self.train.out_dir.join(&self.run_name)
+    }
+
+    pub fn data_config_path(&self) -> PathBuf {
+        self.data
+            .config
+            .clone()
+            .unwrap_or_else(|| self.data.root.join(crate::data::DEFAULT_CONFIG_NAME))
+    }
+}
