@@ -23,7 +23,7 @@ pub fn distance(a: Point, b: Point) -> f64 {
 /// fitted to the first (last) `window` samples. Returns `None` when the sequence is shorter than
 /// the window, the window is even, or `order ≥ window` (SciPy refuses those too).
 pub fn savgol(x: &[f64], window: usize, order: usize) -> Option<Vec<f64>> {
-    if window % 2 == 0 || order >= window || x.len() < window {
+    if window.is_multiple_of(2) || order >= window || x.len() < window {
         return None;
     }
     let half = window / 2;

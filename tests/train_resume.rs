@@ -211,3 +211,28 @@ fn non_finite_loss_stops_naming_the_step_and_keeps_the_last_good_checkpoint() {
         None => assert_eq!(bad_step, 0, "no checkpoint only if the first step failed"),
     }
 }
+
+#[test]
+fn loss_curve_png_is_drawn_from_metrics() {
+    let dir = tempfile::tempdir().unwrap();
+    let device = Device::flex();
+    let cfg = config(dir.path());
+    let src = MemSource {
+        len: 8,
+        device: device.clone().autodiff(),
+        nan_at_sample: None,
+    };
+    let mut t = Trainer::new(
+        cfg.clone(),
+        Trainer::init_model(&cfg, &device),
+        device.clone(),
+    );
+    t.fit(&src, no_eval, &mut Quiet).unwrap();
+    vista::train::plot::loss_curve(t.run_dir()).unwrap();
+    let img = image::open(t.run_dir().join("loss_curve.png"))
+        .unwrap()
+        .to_rgb8();
+    assert_eq!(img.dimensions(), (800, 480));
+    let blue = img.pixels().filter(|p| p.0 == [30, 80, 220]).count();
+    assert!(blue > 50, "the training curve is drawn ({blue} px)");
+}

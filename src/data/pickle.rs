@@ -331,7 +331,7 @@ impl<'a> Machine<'a> {
     }
 
     fn set_items(&mut self, dict: Id, kv: &[Id], at: usize, op: &str) -> Result<(), PickleError> {
-        if kv.len() % 2 != 0 {
+        if !kv.len().is_multiple_of(2) {
             return self.err(at, format!("{op}: odd number of items ({})", kv.len()));
         }
         match &mut self.nodes[dict] {

@@ -134,7 +134,7 @@ impl fmt::Display for TrajError {
 }
 
 /// Decode `traj_data.pkl` into positions and yaws, validating shapes and finiteness.
-pub fn read_traj_data(path: &Path) -> Result<(Vec<[f64; 2]>, Vec<f64>), Problem> {
+pub fn read_traj_data(path: &Path) -> Result<Poses, Problem> {
     let bytes = std::fs::read(path).map_err(|e| {
         let kind = if e.kind() == std::io::ErrorKind::NotFound {
             ProblemKind::MissingPickle
@@ -153,7 +153,10 @@ pub fn read_traj_data(path: &Path) -> Result<(Vec<[f64; 2]>, Vec<f64>), Problem>
     poses_from_value(&value).map_err(|(kind, msg)| Problem::new(kind, path, msg))
 }
 
-fn poses_from_value(v: &Value) -> Result<(Vec<[f64; 2]>, Vec<f64>), (ProblemKind, String)> {
+/// Positions `[T][x, y]` and yaws `[T]`.
+pub type Poses = (Vec<[f64; 2]>, Vec<f64>);
+
+fn poses_from_value(v: &Value) -> Result<Poses, (ProblemKind, String)> {
     let bad = |m: String| (ProblemKind::BadPoses, m);
     if !matches!(v, Value::Dict(_)) {
         return Err(bad(format!(

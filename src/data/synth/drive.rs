@@ -256,9 +256,9 @@ fn smooth_path(pts: &[(f64, f64)], ds: f64, win: usize) -> Vec<(f64, f64)> {
         .map(|k| {
             let h = win.min(k).min(n - 1 - k);
             let (mut sx, mut sy) = (0.0, 0.0);
-            for q in k - h..=k + h {
-                sx += out[q].0;
-                sy += out[q].1;
+            for p in &out[k - h..=k + h] {
+                sx += p.0;
+                sy += p.1;
             }
             let m = (2 * h + 1) as f64;
             (sx / m, sy / m)
@@ -403,7 +403,7 @@ fn drive_once(
             );
             step += 1;
             anyhow::ensure!(step < max_steps, "drive: robot is stuck");
-            if step % sub == 0 {
+            if step.is_multiple_of(sub) {
                 frames.push(pose);
                 if frames.len() == params.frames {
                     return Ok(frames);
