@@ -9,8 +9,11 @@
 //!
 //! Plain data only: nothing here knows about tensors, the model or the trainer.
 
+pub mod augment;
 pub mod check;
 pub mod config;
+pub mod frames;
+pub mod loader;
 pub mod pickle;
 pub mod sample;
 pub mod split;

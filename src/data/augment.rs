@@ -1,0 +1,540 @@
+//! Training augmentations of the public VISTA code, each switchable and seeded: horizontal flip,
+//! colour jitter, Gaussian blur, coarse dropout and action-scale fluctuation.
+//!
+//! Every draw comes from `SplitMix64::derive(seed, &[epoch, position, TAG])` with one tag per
+//! augmentation, so a sample's augmentation depends on (seed, epoch, position in the epoch)
+//! only: not on the worker that builds it, and not on which *other* augmentations are switched
+//! on (turning blur on does not change which samples are flipped).
+//!
+//! Image operations act on planar `[3, H, W]` frames in [0, 1] before normalization.
+//! Per sample, flip, jitter and blur are the same for all frames (observations and goal: one
+//! camera, one lighting); dropout rectangles are drawn per frame (occluders differ in time).
+
+use serde::{Deserialize, Serialize};
+
+use super::sample::Sample;
+use crate::rng::{fnv1a64, SplitMix64};
+
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct FlipConfig {
+    pub enabled: bool,
+    /// Probability of mirroring a sample.
+    pub p: f64,
+}
+
+impl Default for FlipConfig {
+    fn default() -> Self {
+        FlipConfig {
+            enabled: true,
+            p: 0.5,
+        }
+    }
+}
+
+/// torchvision `ColorJitter`-style factors; applied in the fixed order brightness, contrast,
+/// saturation, hue (torchvision permutes the order; a fixed one keeps draws simpler).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct ColorJitterConfig {
+    pub enabled: bool,
+    /// Probability of jittering a sample at all.
+    pub p: f64,
+    /// Factor uniform in [1 − b, 1 + b] multiplying every pixel.
+    pub brightness: f64,
+    /// Factor uniform in [1 − c, 1 + c] blending with the image's mean grey.
+    pub contrast: f64,
+    /// Factor uniform in [1 − s, 1 + s] blending with each pixel's grey.
+    pub saturation: f64,
+    /// Hue rotation uniform in [−h, h] turns (h ≤ 0.5), done as a rotation of the chroma plane
+    /// in YIQ space: linear and cheap, close to an HSV hue shift for moderate angles.
+    pub hue: f64,
+}
+
+impl Default for ColorJitterConfig {
+    fn default() -> Self {
+        ColorJitterConfig {
+            enabled: false,
+            p: 0.8,
+            brightness: 0.2,
+            contrast: 0.2,
+            saturation: 0.2,
+            hue: 0.05,
+        }
+    }
+}
+
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct BlurConfig {
+    pub enabled: bool,
+    pub p: f64,
+    /// Gaussian σ (output pixels) uniform in [sigma[0], sigma[1]].
+    pub sigma: [f64; 2],
+}
+
+impl Default for BlurConfig {
+    fn default() -> Self {
+        BlurConfig {
+            enabled: false,
+            p: 0.3,
+            sigma: [0.1, 2.0],
+        }
+    }
+}
+
+/// Albumentations `CoarseDropout`-style: up to `max_holes` rectangles filled with black.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct CoarseDropoutConfig {
+    pub enabled: bool,
+    /// Probability per frame.
+    pub p: f64,
+    /// Holes uniform in 1 ..= max_holes.
+    pub max_holes: usize,
+    /// Each side uniform in [1 px, max_size × the image side].
+    pub max_size: f64,
+}
+
+impl Default for CoarseDropoutConfig {
+    fn default() -> Self {
+        CoarseDropoutConfig {
+            enabled: false,
+            p: 0.5,
+            max_holes: 8,
+            max_size: 0.1,
+        }
+    }
+}
+
+/// Scale fluctuation: one factor f uniform in [1 − max, 1 + max] per sample multiplies the xy
+/// of waypoints AND history (cos/sin untouched). That is the sample as it would be labelled with
+/// step size φ/f, so by default the other φ-normalized labels (goal position and distance) scale
+/// with it too: all labels stay consistent with one φ, and the model must read the scale from the
+/// history, which is VISTA's point. `scale_distance = false` leaves goal position and distance
+/// as labelled.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct ActionScaleConfig {
+    pub enabled: bool,
+    pub max: f64,
+    pub scale_distance: bool,
+}
+
+impl Default for ActionScaleConfig {
+    fn default() -> Self {
+        ActionScaleConfig {
+            enabled: false,
+            max: 0.2,
+            scale_distance: true,
+        }
+    }
+}
+
+#[derive(Debug, Clone, PartialEq, Default, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct AugmentConfig {
+    pub flip: FlipConfig,
+    pub color_jitter: ColorJitterConfig,
+    pub blur: BlurConfig,
+    pub coarse_dropout: CoarseDropoutConfig,
+    pub action_scale: ActionScaleConfig,
+}
+
+impl AugmentConfig {
+    /// Everything off (evaluation).
+    pub fn none() -> Self {
+        let mut c = AugmentConfig::default();
+        c.flip.enabled = false;
+        c
+    }
+
+    /// Everything on at the default strengths.
+    pub fn all() -> Self {
+        let mut c = AugmentConfig::default();
+        c.color_jitter.enabled = true;
+        c.blur.enabled = true;
+        c.coarse_dropout.enabled = true;
+        c.action_scale.enabled = true;
+        c
+    }
+
+    pub fn validate(&self) -> Result<(), String> {
+        let prob = |name: &str, p: f64| {
+            if (0.0..=1.0).contains(&p) {
+                Ok(())
+            } else {
+                Err(format!("augment.{name}.p = {p} must be in [0, 1]"))
+            }
+        };
+        prob("flip", self.flip.p)?;
+        prob("color_jitter", self.color_jitter.p)?;
+        prob("blur", self.blur.p)?;
+        prob("coarse_dropout", self.coarse_dropout.p)?;
+        let j = &self.color_jitter;
+        for (n, v, hi) in [
+            ("brightness", j.brightness, 1.0),
+            ("contrast", j.contrast, 1.0),
+            ("saturation", j.saturation, 1.0),
+            ("hue", j.hue, 0.5),
+        ] {
+            if !(0.0..=hi).contains(&v) {
+                return Err(format!(
+                    "augment.color_jitter.{n} = {v} must be in [0, {hi}]"
+                ));
+            }
+        }
+        let [lo, hi] = self.blur.sigma;
+        if !(lo > 0.0 && lo <= hi && hi <= 20.0) {
+            return Err(format!(
+                "augment.blur.sigma = [{lo}, {hi}] must satisfy 0 < lo ≤ hi ≤ 20"
+            ));
+        }
+        let d = &self.coarse_dropout;
+        if d.max_holes == 0 || !(d.max_size > 0.0 && d.max_size <= 1.0) {
+            return Err(format!(
+                "augment.coarse_dropout: max_holes = {} must be ≥ 1 and max_size = {} in (0, 1]",
+                d.max_holes, d.max_size
+            ));
+        }
+        let a = self.action_scale.max;
+        if !(0.0..1.0).contains(&a) {
+            return Err(format!("augment.action_scale.max = {a} must be in [0, 1)"));
+        }
+        Ok(())
+    }
+}
+
+/// Drawn colour-jitter factors.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Jitter {
+    pub brightness: f32,
+    pub contrast: f32,
+    pub saturation: f32,
+    /// Radians.
+    pub hue: f32,
+}
+
+/// The augmentation of one sample, drawn once and applied to all its frames and labels.
+#[derive(Debug, Clone, PartialEq)]
+pub struct SampleAug {
+    pub flip: bool,
+    pub jitter: Option<Jitter>,
+    pub blur_sigma: Option<f32>,
+    /// Per frame (observations oldest first, then the goal): rectangles `(x0, y0, w, h)`.
+    pub holes: Vec<Vec<(usize, usize, usize, usize)>>,
+    /// Factor on φ-normalized xy (1.0 when off).
+    pub action_scale: f32,
+    pub scale_distance: bool,
+}
+
+fn tag(name: &str) -> u64 {
+    fnv1a64(name.as_bytes())
+}
+
+impl SampleAug {
+    /// The draw for the sample at `position` of `epoch`, with `frames` images of `[h, w]`.
+    pub fn draw(
+        cfg: &AugmentConfig,
+        seed: u64,
+        epoch: u64,
+        position: u64,
+        frames: usize,
+        [h, w]: [usize; 2],
+    ) -> SampleAug {
+        let stream = |name: &str| SplitMix64::derive(seed, &[epoch, position, tag(name)]);
+        let flip = cfg.flip.enabled && stream("augment/flip").next_f64() < cfg.flip.p;
+        let j = &cfg.color_jitter;
+        let jitter = j
+            .enabled
+            .then(|| stream("augment/color_jitter"))
+            .and_then(|mut r| {
+                (r.next_f64() < j.p).then(|| Jitter {
+                    brightness: r.uniform(1.0 - j.brightness, 1.0 + j.brightness) as f32,
+                    contrast: r.uniform(1.0 - j.contrast, 1.0 + j.contrast) as f32,
+                    saturation: r.uniform(1.0 - j.saturation, 1.0 + j.saturation) as f32,
+                    hue: (r.uniform(-j.hue, j.hue) * std::f64::consts::TAU) as f32,
+                })
+            });
+        let b = &cfg.blur;
+        let blur_sigma = b.enabled.then(|| stream("augment/blur")).and_then(|mut r| {
+            (r.next_f64() < b.p).then(|| r.uniform(b.sigma[0], b.sigma[1]) as f32)
+        });
+        let d = &cfg.coarse_dropout;
+        let holes = (0..frames)
+            .map(|f| {
+                if !d.enabled {
+                    return Vec::new();
+                }
+                let mut r = SplitMix64::derive(
+                    seed,
+                    &[epoch, position, tag("augment/coarse_dropout"), f as u64],
+                );
+                if r.next_f64() >= d.p {
+                    return Vec::new();
+                }
+                let n = 1 + r.below(d.max_holes as u64) as usize;
+                let (mh, mw) = (
+                    ((h as f64 * d.max_size) as usize).max(1),
+                    ((w as f64 * d.max_size) as usize).max(1),
+                );
+                (0..n)
+                    .map(|_| {
+                        let hh = 1 + r.below(mh as u64) as usize;
+                        let hw = 1 + r.below(mw as u64) as usize;
+                        let y0 = r.below((h - hh + 1) as u64) as usize;
+                        let x0 = r.below((w - hw + 1) as u64) as usize;
+                        (x0, y0, hw, hh)
+                    })
+                    .collect()
+            })
+            .collect();
+        let a = &cfg.action_scale;
+        let action_scale = if a.enabled {
+            stream("augment/action_scale").uniform(1.0 - a.max, 1.0 + a.max) as f32
+        } else {
+            1.0
+        };
+        SampleAug {
+            flip,
+            jitter,
+            blur_sigma,
+            holes,
+            action_scale,
+            scale_distance: a.scale_distance,
+        }
+    }
+
+    /// The labels of the augmented sample: mirrored (`Sample::mirrored`) when flipped, then
+    /// scaled.
+    pub fn apply_labels(&self, sample: Sample) -> Sample {
+        let mut s = if self.flip { sample.mirrored() } else { sample };
+        let f = self.action_scale;
+        if f != 1.0 {
+            for v in s.waypoints.iter_mut().chain(s.history.iter_mut()) {
+                v[0] *= f;
+                v[1] *= f;
+            }
+            if self.scale_distance {
+                s.goal_position = [s.goal_position[0] * f, s.goal_position[1] * f];
+                s.distance *= f;
+            }
+        }
+        s
+    }
+
+    /// Augments frame `index` of the sample in place (`[3, h, w]`, [0, 1]).
+    pub fn apply_image(&self, img: &mut [f32], index: usize, [h, w]: [usize; 2]) {
+        if self.flip {
+            flip_horizontal(img, w);
+        }
+        if let Some(j) = &self.jitter {
+            color_jitter(img, j);
+        }
+        if let Some(s) = self.blur_sigma {
+            gaussian_blur(img, 3, h, w, s);
+        }
+        if let Some(holes) = self.holes.get(index) {
+            for &hole in holes {
+                fill_rect(img, 3, h, w, hole, 0.0);
+            }
+        }
+    }
+}
+
+/// Mirrors every row of a planar image.
+pub fn flip_horizontal(img: &mut [f32], w: usize) {
+    for row in img.chunks_exact_mut(w) {
+        row.reverse();
+    }
+}
+
+const LUMA: [f32; 3] = [0.299, 0.587, 0.114];
+
+/// Brightness, contrast, saturation, hue (in that order), clamping to [0, 1] after each step
+/// as torchvision does.
+pub fn color_jitter(img: &mut [f32], j: &Jitter) {
+    let n = img.len() / 3;
+    let (r, rest) = img.split_at_mut(n);
+    let (g, b) = rest.split_at_mut(n);
+    let clamp = |v: f32| v.clamp(0.0, 1.0);
+    let grey = |r: f32, g: f32, b: f32| LUMA[0] * r + LUMA[1] * g + LUMA[2] * b;
+    for i in 0..n {
+        r[i] = clamp(r[i] * j.brightness);
+        g[i] = clamp(g[i] * j.brightness);
+        b[i] = clamp(b[i] * j.brightness);
+    }
+    let mean = (0..n).map(|i| grey(r[i], g[i], b[i]) as f64).sum::<f64>() as f32 / n as f32;
+    let (c, s) = (j.contrast, j.saturation);
+    // YIQ hue rotation: rotate (I, Q) by θ, keep Y.
+    let (cos, sin) = (j.hue.cos(), j.hue.sin());
+    for i in 0..n {
+        let (mut pr, mut pg, mut pb) = (r[i], g[i], b[i]);
+        pr = clamp(c * pr + (1.0 - c) * mean);
+        pg = clamp(c * pg + (1.0 - c) * mean);
+        pb = clamp(c * pb + (1.0 - c) * mean);
+        let y = grey(pr, pg, pb);
+        pr = clamp(s * pr + (1.0 - s) * y);
+        pg = clamp(s * pg + (1.0 - s) * y);
+        pb = clamp(s * pb + (1.0 - s) * y);
+        if j.hue != 0.0 {
+            let y = grey(pr, pg, pb);
+            let ci = 0.596 * pr - 0.274 * pg - 0.322 * pb;
+            let cq = 0.211 * pr - 0.523 * pg + 0.312 * pb;
+            let (ri, rq) = (cos * ci - sin * cq, sin * ci + cos * cq);
+            pr = clamp(y + 0.956 * ri + 0.621 * rq);
+            pg = clamp(y - 0.272 * ri - 0.647 * rq);
+            pb = clamp(y - 1.106 * ri + 1.703 * rq);
+        }
+        r[i] = pr;
+        g[i] = pg;
+        b[i] = pb;
+    }
+}
+
+/// Separable Gaussian blur (radius ⌈3σ⌉, edge pixels repeated) of a planar `[c, h, w]` image.
+pub fn gaussian_blur(img: &mut [f32], c: usize, h: usize, w: usize, sigma: f32) {
+    let radius = (3.0 * sigma).ceil() as isize;
+    let mut k: Vec<f32> = (-radius..=radius)
+        .map(|x| (-(x * x) as f32 / (2.0 * sigma * sigma)).exp())
+        .collect();
+    let total: f32 = k.iter().sum();
+    k.iter_mut().for_each(|v| *v /= total);
+    let mut tmp = vec![0f32; w.max(h)];
+    for ch in 0..c {
+        let plane = &mut img[ch * h * w..(ch + 1) * h * w];
+        for row in plane.chunks_exact_mut(w) {
+            for (x, t) in tmp[..w].iter_mut().enumerate() {
+                *t = k
+                    .iter()
+                    .enumerate()
+                    .map(|(i, kv)| {
+                        let xi = (x as isize + i as isize - radius).clamp(0, w as isize - 1);
+                        kv * row[xi as usize]
+                    })
+                    .sum();
+            }
+            row.copy_from_slice(&tmp[..w]);
+        }
+        for x in 0..w {
+            for (y, t) in tmp[..h].iter_mut().enumerate() {
+                *t = k
+                    .iter()
+                    .enumerate()
+                    .map(|(i, kv)| {
+                        let yi = (y as isize + i as isize - radius).clamp(0, h as isize - 1);
+                        kv * plane[yi as usize * w + x]
+                    })
+                    .sum();
+            }
+            for (y, &t) in tmp[..h].iter().enumerate() {
+                plane[y * w + x] = t;
+            }
+        }
+    }
+}
+
+/// Fills the rectangle `(x0, y0, rw, rh)` of every channel with `value`.
+pub fn fill_rect(
+    img: &mut [f32],
+    c: usize,
+    h: usize,
+    w: usize,
+    (x0, y0, rw, rh): (usize, usize, usize, usize),
+    value: f32,
+) {
+    for ch in 0..c {
+        for y in y0..(y0 + rh).min(h) {
+            let row = (ch * h + y) * w;
+            img[row + x0..row + (x0 + rw).min(w)].fill(value);
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn flip_mirrors_rows() {
+        let mut img: Vec<f32> = (0..2 * 3).map(|v| v as f32).collect();
+        flip_horizontal(&mut img, 3);
+        assert_eq!(img, vec![2.0, 1.0, 0.0, 5.0, 4.0, 3.0]);
+    }
+
+    #[test]
+    fn neutral_jitter_is_identity_and_grey_stays_grey() {
+        let mut img: Vec<f32> = (0..3 * 4).map(|v| v as f32 / 12.0).collect();
+        let orig = img.clone();
+        let id = Jitter {
+            brightness: 1.0,
+            contrast: 1.0,
+            saturation: 1.0,
+            hue: 0.0,
+        };
+        color_jitter(&mut img, &id);
+        assert!(img.iter().zip(&orig).all(|(a, b)| (a - b).abs() < 1e-6));
+        // A grey image has no chroma: saturation and hue leave it unchanged.
+        let mut grey = vec![0.4f32; 3 * 4];
+        let j = Jitter {
+            brightness: 1.0,
+            contrast: 1.0,
+            saturation: 0.3,
+            hue: 1.0,
+        };
+        color_jitter(&mut grey, &j);
+        assert!(grey.iter().all(|v| (v - 0.4).abs() < 1e-4), "{grey:?}");
+    }
+
+    #[test]
+    fn blur_keeps_constants_and_mass() {
+        let mut c = vec![0.5f32; 2 * 5 * 7];
+        gaussian_blur(&mut c, 2, 5, 7, 1.3);
+        assert!(c.iter().all(|v| (v - 0.5).abs() < 1e-5));
+        // An impulse far from the edges spreads but keeps its sum.
+        let (h, w) = (21, 21);
+        let mut d = vec![0f32; h * w];
+        d[10 * w + 10] = 1.0;
+        gaussian_blur(&mut d, 1, h, w, 1.0);
+        let sum: f32 = d.iter().sum();
+        assert!((sum - 1.0).abs() < 1e-4 && d[10 * w + 10] < 0.2 && d[10 * w + 11] > 0.05);
+    }
+
+    #[test]
+    fn draws_are_independent_per_augmentation() {
+        let shape = [16, 16];
+        let flips = |cfg: &AugmentConfig| -> Vec<bool> {
+            (0..64)
+                .map(|i| SampleAug::draw(cfg, 7, 0, i, 6, shape).flip)
+                .collect()
+        };
+        let base = flips(&AugmentConfig::default());
+        assert_eq!(base, flips(&AugmentConfig::all()));
+        let n = base.iter().filter(|&&f| f).count();
+        assert!((16..=48).contains(&n), "{n} of 64 flipped at p = 0.5");
+        let a = SampleAug::draw(&AugmentConfig::all(), 7, 0, 3, 6, shape);
+        assert!((0.8..=1.2).contains(&a.action_scale));
+        assert_eq!(a.holes.len(), 6);
+        for hs in &a.holes {
+            for &(x, y, w, h) in hs {
+                assert!(x + w <= 16 && y + h <= 16 && w >= 1 && h >= 1);
+            }
+        }
+        assert_ne!(
+            SampleAug::draw(&AugmentConfig::all(), 7, 1, 3, 6, shape),
+            a,
+            "another epoch draws again"
+        );
+    }
+
+    #[test]
+    fn validation_names_the_field() {
+        let mut c = AugmentConfig::default();
+        c.flip.p = 1.5;
+        assert!(c.validate().unwrap_err().contains("flip.p"));
+        let mut c = AugmentConfig::default();
+        c.action_scale.max = 1.0;
+        assert!(c.validate().unwrap_err().contains("action_scale.max"));
+        assert!(AugmentConfig::all().validate().is_ok());
+    }
+}
