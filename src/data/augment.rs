@@ -323,6 +323,12 @@ impl SampleAug {
         s
     }
 
+    /// Whether the images need more than a flip (the loader fuses flip and normalization
+    /// otherwise).
+    pub fn flip_only(&self) -> bool {
+        self.jitter.is_none() && self.blur_sigma.is_none() && self.holes.iter().all(Vec::is_empty)
+    }
+
     /// Augments frame `index` of the sample in place (`[3, h, w]`, [0, 1]).
     pub fn apply_image(&self, img: &mut [f32], index: usize, [h, w]: [usize; 2]) {
         if self.flip {
@@ -393,42 +399,41 @@ pub fn color_jitter(img: &mut [f32], j: &Jitter) {
 }
 
 /// Separable Gaussian blur (radius ⌈3σ⌉, edge pixels repeated) of a planar `[c, h, w]` image.
+/// Both passes run along rows (padded copies, then whole-row multiply-adds) so they vectorize.
 pub fn gaussian_blur(img: &mut [f32], c: usize, h: usize, w: usize, sigma: f32) {
-    let radius = (3.0 * sigma).ceil() as isize;
-    let mut k: Vec<f32> = (-radius..=radius)
-        .map(|x| (-(x * x) as f32 / (2.0 * sigma * sigma)).exp())
+    let radius = (3.0 * sigma).ceil() as usize;
+    let mut k: Vec<f32> = (0..=2 * radius)
+        .map(|i| {
+            let x = i as f32 - radius as f32;
+            (-(x * x) / (2.0 * sigma * sigma)).exp()
+        })
         .collect();
     let total: f32 = k.iter().sum();
     k.iter_mut().for_each(|v| *v /= total);
-    let mut tmp = vec![0f32; w.max(h)];
+    let mut pad = vec![0f32; w + 2 * radius];
+    let mut tmp = vec![0f32; h * w];
     for ch in 0..c {
         let plane = &mut img[ch * h * w..(ch + 1) * h * w];
-        for row in plane.chunks_exact_mut(w) {
-            for (x, t) in tmp[..w].iter_mut().enumerate() {
-                *t = k
-                    .iter()
-                    .enumerate()
-                    .map(|(i, kv)| {
-                        let xi = (x as isize + i as isize - radius).clamp(0, w as isize - 1);
-                        kv * row[xi as usize]
-                    })
-                    .sum();
+        // Horizontal: plane → tmp.
+        for (row, out) in plane.chunks_exact(w).zip(tmp.chunks_exact_mut(w)) {
+            pad[..radius].fill(row[0]);
+            pad[radius..radius + w].copy_from_slice(row);
+            pad[radius + w..].fill(row[w - 1]);
+            out.fill(0.0);
+            for (i, &kv) in k.iter().enumerate() {
+                for (o, &p) in out.iter_mut().zip(&pad[i..i + w]) {
+                    *o += kv * p;
+                }
             }
-            row.copy_from_slice(&tmp[..w]);
         }
-        for x in 0..w {
-            for (y, t) in tmp[..h].iter_mut().enumerate() {
-                *t = k
-                    .iter()
-                    .enumerate()
-                    .map(|(i, kv)| {
-                        let yi = (y as isize + i as isize - radius).clamp(0, h as isize - 1);
-                        kv * plane[yi as usize * w + x]
-                    })
-                    .sum();
-            }
-            for (y, &t) in tmp[..h].iter().enumerate() {
-                plane[y * w + x] = t;
+        // Vertical: tmp → plane, one output row at a time.
+        for (y, out) in plane.chunks_exact_mut(w).enumerate() {
+            out.fill(0.0);
+            for (i, &kv) in k.iter().enumerate() {
+                let yi = (y + i).saturating_sub(radius).min(h - 1);
+                for (o, &p) in out.iter_mut().zip(&tmp[yi * w..(yi + 1) * w]) {
+                    *o += kv * p;
+                }
             }
         }
     }

@@ -36,7 +36,7 @@ use super::config::{DataConfig, ImageKind, SampleConfig};
 use super::frames::{load_frame, CacheStats, FrameCache, FrameError, FrameSpec, FrameTimers};
 use super::sample::{Sample, SampleIndex, SampleKey};
 use super::split::Split;
-use crate::preprocess::normalize;
+use crate::preprocess::{normalize, IMAGENET_MEAN, IMAGENET_STD};
 use crate::rng::{fnv1a64, SplitMix64};
 
 /// What to do when an image of a sample cannot be read or decoded.
@@ -479,6 +479,29 @@ impl Drop for Batches<'_> {
     }
 }
 
+/// `dst = normalize(src)`, mirrored when `flip`, in one pass: the common case (flip only) then
+/// reads and writes each pixel once. Same arithmetic as [`normalize`], so bit-identical.
+fn copy_normalized(src: &[f32], dst: &mut [f32], w: usize, flip: bool) {
+    let n = src.len() / 3;
+    for c in 0..3 {
+        let (m, s) = (IMAGENET_MEAN[c], IMAGENET_STD[c]);
+        let rows = src[c * n..(c + 1) * n]
+            .chunks_exact(w)
+            .zip(dst[c * n..(c + 1) * n].chunks_exact_mut(w));
+        for (si, di) in rows {
+            if flip {
+                for (d, &v) in di.iter_mut().zip(si.iter().rev()) {
+                    *d = (v - m) / s;
+                }
+            } else {
+                for (d, &v) in di.iter_mut().zip(si) {
+                    *d = (v - m) / s;
+                }
+            }
+        }
+    }
+}
+
 fn dataset_of(index: &SampleIndex, anchor: usize) -> usize {
     index.trajectories()[index.anchor(anchor).traj as usize].dataset
 }
@@ -624,9 +647,13 @@ impl Inner {
                 Err(e) => return Err(anyhow!(e)),
             };
             let t = Instant::now();
-            slot.copy_from_slice(&frame);
-            aug.apply_image(slot, j, self.config.image_size);
-            normalize(slot);
+            if aug.flip_only() {
+                copy_normalized(&frame, slot, self.config.image_size[1], aug.flip);
+            } else {
+                slot.copy_from_slice(&frame);
+                aug.apply_image(slot, j, self.config.image_size);
+                normalize(slot);
+            }
             self.timers
                 .augment_ns
                 .fetch_add(t.elapsed().as_nanos() as u64, Ordering::Relaxed);
@@ -759,6 +786,21 @@ pub fn test_loaders(
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn fused_flip_normalize_is_bit_identical() {
+        let src: Vec<f32> = (0..3 * 4 * 5).map(|v| v as f32 / 60.0).collect();
+        for flip in [false, true] {
+            let mut want = src.clone();
+            if flip {
+                crate::data::augment::flip_horizontal(&mut want, 5);
+            }
+            normalize(&mut want);
+            let mut got = vec![0f32; src.len()];
+            copy_normalized(&src, &mut got, 5, flip);
+            assert_eq!(got, want);
+        }
+    }
 
     #[test]
     fn apportion_by_largest_remainder() {
