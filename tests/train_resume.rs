@@ -3,7 +3,7 @@
 //! step while the last good checkpoint stays loadable.
 
 use burn::tensor::{Device, Tensor, TensorData};
-use vista::data::batch::Batch;
+use vista::data::loader::Batch;
 use vista::model::dinov3::Dinov3Config;
 use vista::model::vista::{Vista, VistaConfig};
 use vista::rng::SplitMix64;
@@ -95,6 +95,10 @@ impl BatchSource for MemSource {
                     d,
                 ),
                 datasets: vec!["mem".into(); b],
+                keys: vec![],
+                positions: idx.clone(),
+                flipped: vec![false; b],
+                span: s..s + b,
             })
         }))
     }

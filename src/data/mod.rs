@@ -9,9 +9,10 @@
 //!
 //! Plain data only: nothing here knows about tensors, the model or the trainer.
 
-pub mod batch;
+pub mod augment;
 pub mod check;
 pub mod config;
+pub mod frames;
 pub mod loader;
 pub mod pickle;
 pub mod sample;

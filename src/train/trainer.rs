@@ -18,7 +18,7 @@ use super::config::TrainConfig;
 use super::loss::{vista_loss, Labels, LossOutput};
 use super::optim::{accumulate, clip_global_norm, grads_by_name, scale, AdamW, GradMap};
 use super::schedule::lr_at;
-use crate::data::batch::Batch;
+use crate::data::loader::{Batch, Loader};
 use crate::model::dinov3::Dinov3;
 use crate::model::vista::Vista;
 use crate::model::weights;
@@ -36,6 +36,20 @@ pub trait BatchSource {
         start: usize,
         batch_size: usize,
     ) -> Box<dyn Iterator<Item = anyhow::Result<Batch>> + 'a>;
+}
+
+impl BatchSource for Loader {
+    fn epoch_len(&self) -> usize {
+        Loader::epoch_len(self)
+    }
+    fn batches<'a>(
+        &'a self,
+        epoch: u64,
+        start: usize,
+        batch_size: usize,
+    ) -> Box<dyn Iterator<Item = anyhow::Result<Batch>> + 'a> {
+        Box::new(Loader::batches(self, epoch, start, batch_size))
+    }
 }
 
 /// One optimizer step's log line (`metrics.jsonl`).
@@ -285,7 +299,9 @@ impl Trainer {
                 };
                 self.model = self.optimizer.step(self.model.clone(), &grads, &lr_for);
                 self.state.step += 1;
-                self.state.epoch_cursor += n as u64;
+                // Resume at the end of the last batch's span: it also covers samples the loader
+                // dropped (corrupt images), which a count of yielded samples would not.
+                self.state.epoch_cursor = micro.last().map_or(0, |b| b.span.end) as u64;
                 let m = StepMetrics {
                     step: self.state.step,
                     epoch,
