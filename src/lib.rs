@@ -5,6 +5,7 @@
 
 pub mod backend;
 pub mod data;
+pub mod eval;
 pub mod geometry;
 pub mod model;
 pub mod nav;

@@ -11,6 +11,8 @@
 pub mod cache;
 pub mod controller;
 pub mod navigator;
+pub mod replay;
+pub mod topomap;
 pub mod vista;
 
 use anyhow::{bail, Result};

@@ -1,0 +1,268 @@
+//! Topological maps on disk, and building one from a recorded run.
+//!
+//! Format (the authors' deployment convention, ViNT's `create_topomap.py`): a folder of node
+//! images named by their index, `0.jpg`, `1.jpg`, … (`png`/`jpeg` too), numbered 0..N−1 without
+//! gaps; node i is the i-th place along the route and the last node is the default goal. A
+//! `topomap.json` beside them is optional metadata written by [`build_topomap`] (source run,
+//! rule, which source frame each node is, its odometry pose); navigation only needs the images.
+//!
+//! Names must be canonical integers (`7.jpg`, not `07.jpg`) and the numbering gap-free: a typo
+//! or a missing file would otherwise silently shift every later node and the goal.
+
+use std::path::{Path, PathBuf};
+use std::sync::Arc;
+
+use anyhow::{bail, Context as _, Result};
+use rayon::prelude::*;
+use serde::{Deserialize, Serialize};
+
+use crate::data::trajectory::{list_images, Trajectory};
+use crate::geometry::distance;
+use crate::preprocess::preprocess_image;
+
+/// Metadata file [`build_topomap`] writes next to the node images.
+pub const TOPOMAP_META: &str = "topomap.json";
+
+/// Decodes an image file and prepares it for the encoder: planar `[3, h, w]`, resized straight to
+/// the model's size (no centre crop) and ImageNet-normalized, as `preprocess::preprocess_image`
+/// does for training. Kept here until the data loader's shared frame loader exists, so map nodes,
+/// replayed frames and evaluation samples all go through one function.
+pub fn load_frame(path: &Path, [h, w]: [usize; 2]) -> Result<Vec<f32>> {
+    let img = image::open(path).with_context(|| format!("decoding image {}", path.display()))?;
+    Ok(preprocess_image(&img, h, w))
+}
+
+/// A topological map folder: node image paths in node order.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Topomap {
+    pub dir: PathBuf,
+    pub nodes: Vec<PathBuf>,
+}
+
+impl Topomap {
+    /// Lists the node images of `dir`, refusing gaps, duplicates (`3.jpg` and `3.png`) and
+    /// non-canonical numeric names, each named in the error.
+    pub fn open(dir: &Path) -> Result<Self> {
+        let listing = list_images(dir)
+            .with_context(|| format!("reading topological map {}", dir.display()))?;
+        if let Some(d) = listing.duplicates.first() {
+            bail!("{}: node {d} has more than one image file", dir.display());
+        }
+        if listing.frames.is_empty() {
+            bail!(
+                "{}: no node images (expected 0.jpg, 1.jpg, … or .png)",
+                dir.display()
+            );
+        }
+        if !listing.non_numeric.is_empty() {
+            bail!(
+                "{}: image files that are not node numbers: {} (nodes are named 0.jpg, 1.jpg, …)",
+                dir.display(),
+                listing.non_numeric.join(", ")
+            );
+        }
+        let mut nodes = Vec::with_capacity(listing.frames.len());
+        for (expected, (&n, name)) in listing.frames.iter().enumerate() {
+            if n != expected {
+                bail!(
+                    "{}: node {expected} is missing (the next image is {name}); nodes must be numbered 0..N−1 without gaps",
+                    dir.display()
+                );
+            }
+            nodes.push(dir.join(name));
+        }
+        Ok(Self {
+            dir: dir.to_owned(),
+            nodes,
+        })
+    }
+
+    pub fn len(&self) -> usize {
+        self.nodes.len()
+    }
+
+    pub fn is_empty(&self) -> bool {
+        self.nodes.is_empty()
+    }
+
+    /// Every node image through [`load_frame`] (in parallel), in node order.
+    pub fn load_images(&self, size: [usize; 2]) -> Result<Vec<Arc<[f32]>>> {
+        self.nodes
+            .par_iter()
+            .map(|p| load_frame(p, size).map(Arc::from))
+            .collect()
+    }
+}
+
+/// When a recorded run gets a new node.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum NodeRule {
+    /// A node each time the robot has travelled this many metres (odometry path length, so
+    /// turning on the spot or standing still adds none) since the previous node.
+    EveryMeters(f64),
+    /// A node every `seconds`, the frames being `rate_hz` apart in time (a trajectory folder does
+    /// not record its rate): node j is the first frame at or after time j·seconds.
+    EverySeconds { seconds: f64, rate_hz: f64 },
+}
+
+impl NodeRule {
+    fn validate(&self) -> Result<()> {
+        let pos = |name: &str, v: f64| -> Result<()> {
+            if !(v.is_finite() && v > 0.0) {
+                bail!("{name} must be a finite positive number, got {v}");
+            }
+            Ok(())
+        };
+        match *self {
+            NodeRule::EveryMeters(m) => pos("--every-meters", m),
+            NodeRule::EverySeconds { seconds, rate_hz } => {
+                pos("--every-seconds", seconds)?;
+                pos("--rate", rate_hz)
+            }
+        }
+    }
+}
+
+/// The source frames that become nodes, in order; frame 0 is always node 0.
+///
+/// Distances are accumulated segment by segment and compared with a 1e-9 m slack, so a node
+/// exactly M metres on (as in hand-made tests) is taken at that frame, not one later.
+pub fn pick_nodes(positions: &[[f64; 2]], rule: NodeRule) -> Result<Vec<usize>> {
+    rule.validate()?;
+    if positions.is_empty() {
+        bail!("the run has no frames");
+    }
+    let mut nodes = vec![0];
+    match rule {
+        NodeRule::EveryMeters(m) => {
+            let mut travelled = 0.0;
+            for i in 1..positions.len() {
+                travelled += distance(positions[i - 1], positions[i]);
+                if travelled >= m - 1e-9 {
+                    nodes.push(i);
+                    travelled = 0.0;
+                }
+            }
+        }
+        NodeRule::EverySeconds { seconds, rate_hz } => {
+            let frames_per_node = seconds * rate_hz;
+            for j in 1.. {
+                let f = (j as f64 * frames_per_node - 1e-9).ceil() as usize;
+                if f >= positions.len() {
+                    break;
+                }
+                if f > *nodes.last().unwrap() {
+                    nodes.push(f);
+                }
+            }
+        }
+    }
+    Ok(nodes)
+}
+
+/// What [`build_topomap`] wrote, also stored as `topomap.json`.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct TopomapMeta {
+    /// The recorded run the nodes come from.
+    pub source: PathBuf,
+    pub rule: NodeRule,
+    /// Source frame of each node.
+    pub frames: Vec<usize>,
+    /// Odometry `[x, y, yaw]` of each node in the run's frame (for plots and checks only).
+    pub poses: Vec<[f64; 3]>,
+}
+
+/// Builds a map in `out` from the run folder `run` (GNM layout: numbered frames and
+/// `traj_data.pkl`): the frames [`pick_nodes`] chooses are copied byte for byte as
+/// `0.<ext>`, `1.<ext>`, … plus `topomap.json`. An `out` that already holds node images is refused
+/// unless `overwrite`, which then removes only numbered images and `topomap.json`.
+pub fn build_topomap(
+    run: &Path,
+    out: &Path,
+    rule: NodeRule,
+    overwrite: bool,
+) -> Result<TopomapMeta> {
+    let traj = Trajectory::load(run)
+        .map_err(|e| anyhow::anyhow!("recorded run {}: {e}", run.display()))?;
+    let frames = pick_nodes(&traj.positions, rule)?;
+    std::fs::create_dir_all(out).with_context(|| format!("creating {}", out.display()))?;
+    let existing = list_images(out).with_context(|| format!("reading {}", out.display()))?;
+    if !existing.frames.is_empty() {
+        if !overwrite {
+            bail!(
+                "{} already holds a map ({} node images); pass --overwrite to replace it",
+                out.display(),
+                existing.frames.len()
+            );
+        }
+        for name in existing.frames.values() {
+            let p = out.join(name);
+            std::fs::remove_file(&p).with_context(|| format!("removing {}", p.display()))?;
+        }
+        let meta = out.join(TOPOMAP_META);
+        if meta.exists() {
+            std::fs::remove_file(&meta).with_context(|| format!("removing {}", meta.display()))?;
+        }
+    }
+    for (node, &f) in frames.iter().enumerate() {
+        let src = traj.image_path(f);
+        let dst = out.join(format!("{node}.{}", traj.image_ext));
+        std::fs::copy(&src, &dst)
+            .with_context(|| format!("copying {} to {}", src.display(), dst.display()))?;
+    }
+    let meta = TopomapMeta {
+        source: run.to_owned(),
+        rule,
+        poses: frames
+            .iter()
+            .map(|&f| [traj.positions[f][0], traj.positions[f][1], traj.yaws[f]])
+            .collect(),
+        frames,
+    };
+    let path = out.join(TOPOMAP_META);
+    let json = serde_json::to_string_pretty(&meta)?;
+    std::fs::write(&path, json).with_context(|| format!("writing {}", path.display()))?;
+    Ok(meta)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn nodes_every_half_metre_on_uneven_steps() {
+        // Steps 0.2, 0.2, 0.2 (0.6 ≥ 0.5 at frame 3), 0.5 (frame 4), 0.1, 0.1, 0.3 (frame 7),
+        // then a stop (0 m) and 0.4: 0.4 < 0.5, no node.
+        let xs = [0.0, 0.2, 0.4, 0.6, 1.1, 1.2, 1.3, 1.6, 1.6, 2.0];
+        let p: Vec<[f64; 2]> = xs.iter().map(|&x| [x, 0.0]).collect();
+        assert_eq!(
+            pick_nodes(&p, NodeRule::EveryMeters(0.5)).unwrap(),
+            vec![0, 3, 4, 7]
+        );
+    }
+
+    #[test]
+    fn nodes_every_seconds() {
+        let p = vec![[0.0, 0.0]; 10];
+        // 4 Hz, every 0.5 s → every 2 frames.
+        let r = NodeRule::EverySeconds {
+            seconds: 0.5,
+            rate_hz: 4.0,
+        };
+        assert_eq!(pick_nodes(&p, r).unwrap(), vec![0, 2, 4, 6, 8]);
+        // 6 Hz, every 0.75 s → 4.5 frames: times 0.75, 1.5 → frames ceil(4.5) = 5, 9.
+        let r = NodeRule::EverySeconds {
+            seconds: 0.75,
+            rate_hz: 6.0,
+        };
+        assert_eq!(pick_nodes(&p, r).unwrap(), vec![0, 5, 9]);
+        // Faster than the frames: every frame once.
+        let r = NodeRule::EverySeconds {
+            seconds: 0.1,
+            rate_hz: 4.0,
+        };
+        assert_eq!(pick_nodes(&p[..4], r).unwrap(), vec![0, 1, 2, 3]);
+        assert!(pick_nodes(&p, NodeRule::EveryMeters(0.0)).is_err());
+    }
+}
