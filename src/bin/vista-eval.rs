@@ -63,7 +63,7 @@ struct ScaleArgs {
     /// Samples per model call.
     #[arg(long, default_value_t = 4)]
     batch: usize,
-    /// Which evaluated sample the PNG shows (default: the most curved).
+    /// Which evaluated sample the PNG shows (0-based; default: the one of median curvature).
     #[arg(long)]
     plot_index: Option<usize>,
     /// Label of the table row.

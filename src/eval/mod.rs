@@ -18,7 +18,7 @@ use burn::tensor::Device;
 
 use crate::data::{DataConfig, SampleConfig, SampleIndex, Split};
 use crate::model::vista::{Vista, VistaConfig};
-use scale_consistency::{curved_subset, evaluate, Report, ScaleConfig};
+use scale_consistency::{curved_subset, evaluate, Report, ScaleConfig, Subset};
 
 /// Loads a checkpoint's model and config, naming the file on failure.
 pub fn load_checkpoint(path: &Path, device: &Device) -> Result<(Vista, VistaConfig)> {
@@ -26,10 +26,51 @@ pub fn load_checkpoint(path: &Path, device: &Device) -> Result<(Vista, VistaConf
         .with_context(|| format!("loading checkpoint {}", path.display()))
 }
 
-/// The whole scale-consistency evaluation of `dataset` (its test split under `root`):
-/// selects the curved subset, runs the model, aggregates. `sample` gives the step-size rule
-/// (its context and horizon are replaced by the checkpoint's); `progress(done, total)` after
-/// each batch.
+/// What an evaluation runs on: the test split's index, the spacings kept (and those refused,
+/// with why) and the curved subset.
+pub struct Prepared {
+    pub index: SampleIndex,
+    pub spacings: Vec<usize>,
+    pub refused: Vec<String>,
+    pub subset: Subset,
+}
+
+/// Indexes the test split of `dataset` under `root` with the sample rules `sample` (context and
+/// horizon replaced by the model's) and selects the curved subset.
+pub fn prepare(
+    root: &Path,
+    data: &DataConfig,
+    dataset: &str,
+    sample: &SampleConfig,
+    context: usize,
+    horizon: usize,
+    cfg: &ScaleConfig,
+) -> Result<Prepared> {
+    let ds = data.dataset(dataset).map_err(anyhow::Error::msg)?.clone();
+    let (spacings, refused) = cfg
+        .usable_spacings(&ds)
+        .with_context(|| format!("dataset '{dataset}'"))?;
+    let one = DataConfig {
+        datasets: BTreeMap::from([(dataset.to_owned(), ds.clone())]),
+    };
+    let sample = SampleConfig {
+        context,
+        horizon,
+        ..sample.clone()
+    };
+    let (index, _skipped) = SampleIndex::build(root, &one, &sample, Split::Test)
+        .with_context(|| format!("indexing the test split of '{dataset}'"))?;
+    let subset = curved_subset(&index, &ds, &spacings, cfg)?;
+    Ok(Prepared {
+        index,
+        spacings,
+        refused,
+        subset,
+    })
+}
+
+/// The whole scale-consistency evaluation of `dataset` (its test split under `root`) with a
+/// checkpoint's model: [`prepare`], run, aggregate. `progress(done, total)` after each batch.
 #[allow(clippy::too_many_arguments)]
 pub fn run_scale_consistency(
     model: &Vista,
@@ -42,22 +83,25 @@ pub fn run_scale_consistency(
     device: &Device,
     progress: impl FnMut(usize, usize),
 ) -> Result<Report> {
-    let ds = data.dataset(dataset).map_err(anyhow::Error::msg)?.clone();
-    let (spacings, refused) = cfg
-        .usable_spacings(&ds)
-        .with_context(|| format!("dataset '{dataset}'"))?;
-    let one = DataConfig {
-        datasets: BTreeMap::from([(dataset.to_owned(), ds.clone())]),
-    };
-    let sample = SampleConfig {
-        context: model_cfg.context,
-        horizon: model_cfg.horizon,
-        ..sample.clone()
-    };
-    let (index, _skipped) = SampleIndex::build(root, &one, &sample, Split::Test)
-        .with_context(|| format!("indexing the test split of '{dataset}'"))?;
-    let subset = curved_subset(&index, &ds, &spacings, cfg)?;
+    let p = prepare(
+        root,
+        data,
+        dataset,
+        sample,
+        model_cfg.context,
+        model_cfg.horizon,
+        cfg,
+    )?;
     evaluate(
-        model, model_cfg, &index, dataset, &spacings, refused, subset, cfg, device, progress,
+        model,
+        model_cfg,
+        &p.index,
+        dataset,
+        &p.spacings,
+        p.refused,
+        p.subset,
+        cfg,
+        device,
+        progress,
     )
 }

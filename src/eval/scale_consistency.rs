@@ -67,7 +67,7 @@ pub struct ScaleConfig {
     pub max_samples: Option<usize>,
     /// Samples per model call (each brings one row per spacing).
     pub batch: usize,
-    /// Which evaluated sample to plot (default: the most curved one).
+    /// Which evaluated sample to plot (default: the one of median curvature).
     pub plot_index: Option<usize>,
 }
 
@@ -399,127 +399,117 @@ pub struct Report {
     pub per_sample: Vec<SampleResult>,
 }
 
-/// One model row: a (sample, spacing) pair's inputs and labels.
-struct Row {
-    frames: Vec<usize>, // k observation frames, then the goal
-    history: Vec<[f32; 4]>,
-    waypoints: Vec<[f32; 4]>,
-    distance: f32,
-    phi: f64,
-    action_mask: bool,
+/// One model input: a (sample, spacing) pair with its labels, what a row predictor answers.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Row {
+    /// Index into the sample index's trajectories.
+    pub traj: usize,
+    pub time: usize,
+    pub spacing: usize,
+    /// The k observation frames t−(k−1)s … t, then the goal frame.
+    pub frames: Vec<usize>,
+    /// k − 1 normalized action-history steps (by φ of this spacing).
+    pub history: Vec<[f32; 4]>,
+    /// Labelled waypoints, normalized by `phi`.
+    pub waypoints: Vec<[f32; 4]>,
+    /// Labelled normalized distance to the goal.
+    pub distance: f32,
+    /// φ_s, metres.
+    pub phi: f64,
+    pub action_mask: bool,
 }
 
-/// Runs the model on every point of `subset` under each spacing and aggregates the report.
-/// `progress(done, total)` is called after each batch.
-#[allow(clippy::too_many_arguments)]
-pub fn evaluate(
-    model: &Vista,
-    model_cfg: &VistaConfig,
+/// A predictor's answer for one row, normalized like the labels.
+#[derive(Debug, Clone, PartialEq)]
+pub struct RowPrediction {
+    pub distance: f32,
+    /// ℓ × `[x/φ, y/φ, cos, sin]`.
+    pub waypoints: Vec<[f32; 4]>,
+}
+
+/// Builds the rows of one evaluation point, one per spacing in `spacings` order.
+pub fn rows_for(
     index: &SampleIndex,
-    dataset: &str,
+    point: &EvalPoint,
     spacings: &[usize],
-    refused: Vec<String>,
-    subset: Subset,
-    cfg: &ScaleConfig,
-    device: &Device,
-    mut progress: impl FnMut(usize, usize),
-) -> Result<Report> {
+    goal_frames: usize,
+) -> Result<Vec<Row>> {
     let sc = index.config();
-    if sc.context != model_cfg.context || sc.horizon != model_cfg.horizon {
+    let tr = &index.trajectories()[point.traj].traj;
+    let goal = point.time + goal_frames;
+    if goal >= tr.len() {
         bail!(
-            "sample rules (context {}, horizon {}) do not match the checkpoint (context {}, horizon {})",
-            sc.context,
-            sc.horizon,
-            model_cfg.context,
-            model_cfg.horizon
+            "{} t={}: goal frame {goal} is past the trajectory's {} frames",
+            tr.dir.display(),
+            point.time,
+            tr.len()
         );
     }
-    if subset.points.is_empty() {
-        bail!(
-            "dataset '{dataset}': no curved samples ({} candidate frames in {} trajectories; the \
-             test split's trajectories need (k−1)·{} + max(ℓ·{}, {}) + end_slack + 1 frames)",
-            subset.candidates,
-            subset.trajectories,
-            spacings.iter().max().unwrap_or(&0),
-            spacings.iter().max().unwrap_or(&0),
-            cfg.goal_frames
-        );
-    }
-    let pair_list = pairs(spacings, cfg.reference);
-    let ref_pos = spacings
+    spacings
         .iter()
-        .position(|&s| s == cfg.reference)
-        .context("reference spacing not evaluated")?;
-    let k = sc.context;
-    let ns = spacings.len();
-    let [h, w] = model_cfg.image_size;
-    let total = subset.points.len();
-
-    let mut per_sample = Vec::with_capacity(total);
-    let mut dist_sq = 0.0;
-    let mut act_sq = 0.0;
-    let mut mask_sum = 0.0;
-    let mut example = None;
-    let plot_index = cfg.plot_index.unwrap_or_else(|| {
-        (0..total)
-            .max_by(|&a, &b| {
-                subset.points[a]
-                    .curvature
-                    .total_cmp(&subset.points[b].curvature)
+        .map(|&s| {
+            let sample = index
+                .get(&SampleKey {
+                    traj: point.traj,
+                    time: point.time,
+                    spacing: s,
+                    goal_offset: 1,
+                })
+                .map_err(|e| anyhow::anyhow!("{e}"))?;
+            if sample.padded {
+                bail!(
+                    "{} t={} s={s}: the sample would need padding",
+                    tr.dir.display(),
+                    point.time
+                );
+            }
+            let d = crate::geometry::distance(tr.positions[point.time], tr.positions[goal]);
+            let mut frames = sample.obs_frames;
+            frames.push(goal);
+            Ok(Row {
+                traj: point.traj,
+                time: point.time,
+                spacing: s,
+                frames,
+                history: sample.history,
+                waypoints: sample.waypoints,
+                distance: (d / sample.phi) as f32,
+                phi: sample.phi,
+                // The goal offset in steps of s, as the training mask sees it.
+                action_mask: goal_frames <= sc.max_action_goal * s,
             })
-            .unwrap_or(0)
-    });
-    if plot_index >= total {
-        bail!("--plot-index {plot_index} is outside the {total} evaluated samples");
-    }
+        })
+        .collect()
+}
 
-    for (chunk_no, chunk) in subset.points.chunks(cfg.batch).enumerate() {
-        // Rows and the distinct frames they need.
-        let mut rows = Vec::with_capacity(chunk.len() * ns);
-        let mut frame_ids: HashMap<(usize, usize), usize> = HashMap::new();
-        let mut frame_list: Vec<(usize, usize)> = Vec::new();
-        for p in chunk {
-            let goal = p.time + cfg.goal_frames;
-            let tr = &index.trajectories()[p.traj].traj;
-            for &s in spacings {
-                let sample = index
-                    .get(&SampleKey {
-                        traj: p.traj,
-                        time: p.time,
-                        spacing: s,
-                        goal_offset: 1,
-                    })
-                    .map_err(|e| anyhow::anyhow!("{e}"))?;
-                if sample.padded {
-                    bail!(
-                        "{}/{} t={} s={s}: sample needs padding (evaluation frame range bug)",
-                        dataset,
-                        tr.name,
-                        p.time
-                    );
-                }
-                let d = crate::geometry::distance(tr.positions[p.time], tr.positions[goal]);
-                let mut frames = sample.obs_frames.clone();
-                frames.push(goal);
-                for &f in &frames {
-                    frame_ids.entry((p.traj, f)).or_insert_with(|| {
-                        frame_list.push((p.traj, f));
-                        frame_list.len() - 1
-                    });
-                }
-                rows.push(Row {
-                    frames,
-                    history: sample.history,
-                    waypoints: sample.waypoints,
-                    distance: (d / sample.phi) as f32,
-                    phi: sample.phi,
-                    // Goal offset in steps of s, as the training mask sees it.
-                    action_mask: cfg.goal_frames <= sc.max_action_goal * s,
+/// The model as a row predictor: per call, every distinct frame of the rows is loaded and
+/// encoded once (spacings share most frames), then all rows are decoded as one batch.
+pub fn model_predictor<'a>(
+    model: &'a Vista,
+    model_cfg: &'a VistaConfig,
+    index: &'a SampleIndex,
+    device: &'a Device,
+) -> impl FnMut(&[Row]) -> Result<Vec<RowPrediction>> + 'a {
+    move |rows: &[Row]| {
+        let k = model.context();
+        let [h, w] = model_cfg.image_size;
+        let mut ids: HashMap<(usize, usize), usize> = HashMap::new();
+        let mut list: Vec<(usize, usize)> = Vec::new();
+        for r in rows {
+            if r.frames.len() != k + 1 {
+                bail!(
+                    "row has {} frames, the model needs {k} observations and a goal",
+                    r.frames.len()
+                );
+            }
+            for &f in &r.frames {
+                ids.entry((r.traj, f)).or_insert_with(|| {
+                    list.push((r.traj, f));
+                    list.len() - 1
                 });
             }
         }
-        // Encode each distinct frame once.
-        let images: Vec<Vec<f32>> = frame_list
+        let images: Vec<Vec<f32>> = list
             .par_iter()
             .map(|&(t, f)| load_frame(&index.trajectories()[t].traj.image_path(f), [h, w]))
             .collect::<Result<_>>()?;
@@ -532,13 +522,10 @@ pub fn evaluate(
             .map(|i| enc.tokens.clone().slice([i..i + 1, 0..nt, 0..d]))
             .collect();
         let b = rows.len();
-        let mut parts = Vec::with_capacity(b * (k + 1));
-        for (ri, row) in rows.iter().enumerate() {
-            let p = &chunk[ri / ns];
-            for &f in &row.frames {
-                parts.push(blocks[frame_ids[&(p.traj, f)]].clone());
-            }
-        }
+        let parts: Vec<Tensor<3>> = rows
+            .iter()
+            .flat_map(|r| r.frames.iter().map(|&f| blocks[ids[&(r.traj, f)]].clone()))
+            .collect();
         let tokens = Tensor::cat(parts, 0).reshape([b, k + 1, nt, d]);
         let history = (k > 1).then(|| {
             let flat: Vec<f32> = rows
@@ -559,68 +546,186 @@ pub fn evaluate(
             .to_data()
             .try_into_vec_as::<f32>()
             .map_err(|e| anyhow::anyhow!("reading predicted actions: {e:?}"))?;
-        let predicted = |r: usize| -> Vec<[f32; 4]> {
-            (0..l)
-                .map(|j| {
-                    let v = &act[(r * l + j) * a..(r * l + j + 1) * a];
-                    if a >= 4 {
-                        [v[0], v[1], v[2], v[3]]
-                    } else {
-                        [v[0], v[1], 1.0, 0.0]
-                    }
-                })
-                .collect()
-        };
+        Ok((0..b)
+            .map(|r| RowPrediction {
+                distance: dist[r],
+                waypoints: (0..l)
+                    .map(|j| {
+                        let v = &act[(r * l + j) * a..(r * l + j + 1) * a];
+                        // Models without angles: "no heading change", never compared (the
+                        // action loss then covers xy only).
+                        if a >= 4 {
+                            [v[0], v[1], v[2], v[3]]
+                        } else {
+                            [v[0], v[1], 1.0, 0.0]
+                        }
+                    })
+                    .collect(),
+            })
+            .collect())
+    }
+}
 
+/// Runs the model on every point of `subset` under each spacing and aggregates the report.
+/// `progress(done, total)` is called after each batch.
+#[allow(clippy::too_many_arguments)]
+pub fn evaluate(
+    model: &Vista,
+    model_cfg: &VistaConfig,
+    index: &SampleIndex,
+    dataset: &str,
+    spacings: &[usize],
+    refused: Vec<String>,
+    subset: Subset,
+    cfg: &ScaleConfig,
+    device: &Device,
+    progress: impl FnMut(usize, usize),
+) -> Result<Report> {
+    let sc = index.config();
+    if sc.context != model_cfg.context || sc.horizon != model_cfg.horizon {
+        bail!(
+            "sample rules (context {}, horizon {}) do not match the checkpoint (context {}, horizon {})",
+            sc.context,
+            sc.horizon,
+            model_cfg.context,
+            model_cfg.horizon
+        );
+    }
+    let predict = model_predictor(model, model_cfg, index, device);
+    evaluate_with(
+        index,
+        dataset,
+        spacings,
+        refused,
+        subset,
+        cfg,
+        model_cfg.action_dim(),
+        predict,
+        progress,
+    )
+}
+
+/// The evaluation with any row predictor (the model, or an oracle in tests): `action_dim`
+/// components of each waypoint enter the action loss (2 for models without angles, else 4).
+#[allow(clippy::too_many_arguments)]
+pub fn evaluate_with(
+    index: &SampleIndex,
+    dataset: &str,
+    spacings: &[usize],
+    refused: Vec<String>,
+    subset: Subset,
+    cfg: &ScaleConfig,
+    action_dim: usize,
+    mut predict: impl FnMut(&[Row]) -> Result<Vec<RowPrediction>>,
+    mut progress: impl FnMut(usize, usize),
+) -> Result<Report> {
+    let sc = index.config();
+    if subset.points.is_empty() && subset.candidates > 0 {
+        bail!(
+            "dataset '{dataset}': none of the {} candidate frames of {} test trajectories is \
+             curved (target mostly above |κ| = {:.3} 1/m)",
+            subset.candidates,
+            subset.trajectories,
+            subset.threshold
+        );
+    }
+    if subset.points.is_empty() {
+        bail!(
+            "dataset '{dataset}': no curved samples to evaluate ({} candidate frames in {} test \
+             trajectories; a trajectory needs more than (k−1)·s_max + max(ℓ·s_max, {}) + \
+             end_slack frames to offer one)",
+            subset.candidates,
+            subset.trajectories,
+            cfg.goal_frames
+        );
+    }
+    let pair_list = pairs(spacings, cfg.reference);
+    let pos = |s: usize| spacings.iter().position(|&x| x == s);
+    let ref_pos = pos(cfg.reference).context("the reference spacing is not evaluated")?;
+    let ns = spacings.len();
+    let total = subset.points.len();
+    let ad = action_dim.clamp(1, 4);
+
+    // Default: the sample of median curvature, a typical turn. The most curved ones are
+    // often turns on the spot, where the path is a point and there is little to see.
+    let plot_index = cfg.plot_index.unwrap_or_else(|| {
+        let mut order: Vec<usize> = (0..total).collect();
+        order.sort_by(|&a, &b| {
+            subset.points[a]
+                .curvature
+                .total_cmp(&subset.points[b].curvature)
+        });
+        order[total / 2]
+    });
+    if plot_index >= total {
+        bail!("--plot-index {plot_index} is outside the {total} evaluated samples");
+    }
+
+    let mut per_sample = Vec::with_capacity(total);
+    let (mut dist_sq, mut act_sq, mut mask_sum) = (0.0, 0.0, 0.0);
+    let mut example = None;
+    for (chunk_no, chunk) in subset.points.chunks(cfg.batch).enumerate() {
+        let mut rows = Vec::with_capacity(chunk.len() * ns);
+        for p in chunk {
+            rows.extend(rows_for(index, p, spacings, cfg.goal_frames)?);
+        }
+        let preds = predict(&rows)?;
+        if preds.len() != rows.len() {
+            bail!(
+                "the predictor answered {} rows of {}",
+                preds.len(),
+                rows.len()
+            );
+        }
         for (pi, p) in chunk.iter().enumerate() {
             let r0 = pi * ns;
             let metric: Vec<Vec<Point>> = (0..ns)
-                .map(|si| to_metric(&predicted(r0 + si), rows[r0 + si].phi))
+                .map(|si| to_metric(&preds[r0 + si].waypoints, rows[r0 + si].phi))
                 .collect();
             let errs: Vec<(f64, f64)> = pair_list
                 .iter()
                 .map(|pr| {
-                    let from = spacings.iter().position(|&s| s == pr.from).unwrap();
-                    let to = spacings.iter().position(|&s| s == pr.to).unwrap();
+                    let (from, to) = (pos(pr.from).unwrap(), pos(pr.to).unwrap());
                     pair_error(&metric[from], &metric[to]).context("empty prediction")
                 })
                 .collect::<Result<_>>()?;
-            // Losses at the reference spacing.
-            let rr = r0 + ref_pos;
-            let row = &rows[rr];
-            dist_sq += ((dist[rr] - row.distance) as f64).powi(2);
-            let pred = predicted(rr);
-            let mut sq = 0.0;
-            for (pw, lw) in pred.iter().zip(&row.waypoints) {
-                for c in 0..a.min(4) {
-                    sq += ((pw[c] - lw[c]) as f64).powi(2);
-                }
-            }
+
+            let (row, pred) = (&rows[r0 + ref_pos], &preds[r0 + ref_pos]);
+            dist_sq += ((pred.distance - row.distance) as f64).powi(2);
             if row.action_mask {
-                act_sq += sq / (l * a.min(4)) as f64;
+                let mut sq = 0.0;
+                for (pw, lw) in pred.waypoints.iter().zip(&row.waypoints) {
+                    for c in 0..ad {
+                        sq += ((pw[c] - lw[c]) as f64).powi(2);
+                    }
+                }
+                act_sq += sq / (row.waypoints.len() * ad) as f64;
                 mask_sum += 1.0;
             }
 
-            let global = chunk_no * cfg.batch + pi;
-            if global == plot_index {
+            if chunk_no * cfg.batch + pi == plot_index {
                 let tr = &index.trajectories()[p.traj].traj;
                 let max_s = *spacings.iter().max().unwrap();
                 let reach = (sc.horizon * max_s).max(cfg.goal_frames);
+                let origin = (tr.positions[p.time], tr.yaws[p.time]);
                 example = Some(Example {
                     traj: tr.name.clone(),
                     time: p.time,
                     goal_frame: p.time + cfg.goal_frames,
                     curvature: p.curvature,
                     odometry: (p.time..=p.time + reach)
-                        .map(|f| to_local(tr.positions[p.time], tr.yaws[p.time], tr.positions[f]))
+                        .map(|f| to_local(origin.0, origin.1, tr.positions[f]))
                         .collect(),
                     spacings: (0..ns)
-                        .map(|si| SpacingTrajectory {
-                            spacing: spacings[si],
-                            phi: rows[r0 + si].phi,
-                            predicted: metric[si].clone(),
-                            label: to_metric(&rows[r0 + si].waypoints, rows[r0 + si].phi),
-                            obs_frames: rows[r0 + si].frames[..k].to_vec(),
+                        .map(|si| {
+                            let r = &rows[r0 + si];
+                            SpacingTrajectory {
+                                spacing: r.spacing,
+                                phi: r.phi,
+                                predicted: metric[si].clone(),
+                                label: to_metric(&r.waypoints, r.phi),
+                                obs_frames: r.frames[..r.frames.len() - 1].to_vec(),
+                            }
                         })
                         .collect(),
                     current_image: tr.image_path(p.time),
