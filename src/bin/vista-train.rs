@@ -24,6 +24,9 @@ struct Args {
     /// Continue from a checkpoint folder or a run folder (its `latest`).
     #[arg(long)]
     resume: Option<PathBuf>,
+    /// Data root (its `data_config.toml` is used); overrides data.root and data.config.
+    #[arg(long)]
+    data: Option<PathBuf>,
     /// Parent folder of the run folder (default: the config's train.out_dir).
     #[arg(long)]
     out: Option<PathBuf>,
@@ -44,6 +47,10 @@ fn run(args: Args) -> anyhow::Result<()> {
     let mut cfg = TrainConfig::from_file(&args.config)?;
     if let Some(b) = args.backend {
         cfg.backend = b;
+    }
+    if let Some(d) = args.data {
+        cfg.data.root = d;
+        cfg.data.config = None;
     }
     if let Some(o) = args.out {
         cfg.train.out_dir = o;

@@ -1,0 +1,56 @@
+//! The shipped configs parse, mean what they say, and typos are rejected by name.
+
+use vista::train::config::TrainConfig;
+
+fn load(name: &str) -> TrainConfig {
+    let p = std::path::Path::new(env!("CARGO_MANIFEST_DIR"))
+        .join("configs")
+        .join(name);
+    TrainConfig::from_file(&p).unwrap_or_else(|e| panic!("{name}: {e:#}"))
+}
+
+#[test]
+fn paper_configs_are_the_paper_settings() {
+    let v = load("vista.toml");
+    let d = TrainConfig::default();
+    assert_eq!(
+        v.model, d.model,
+        "vista.toml spells out the default (paper) model"
+    );
+    assert_eq!(v.optim, d.optim, "…and the paper's optimizer and schedule");
+    assert_eq!(v.loss, d.loss);
+    assert_eq!((v.train.batch_size, v.train.epochs), (192, 10));
+    assert_eq!(v.train.batch_size % v.train.micro_batch_size, 0);
+    let n = load("vista_no_ah.toml");
+    assert!(!n.model.use_action_history);
+    assert_eq!(
+        n.model,
+        vista::model::vista::VistaConfig {
+            use_action_history: false,
+            ..v.model
+        }
+    );
+}
+
+#[test]
+fn demo_config_is_small_and_generates_its_data() {
+    let c = load("demo.toml");
+    assert_eq!(c.data.synth_preset.as_deref(), Some("demo"));
+    assert!(c.model.d_model < 512 && c.model.image_size[0] < 192);
+}
+
+#[test]
+fn unknown_fields_are_rejected_by_name() {
+    let dir = tempfile::tempdir().unwrap();
+    for (text, field) in [
+        ("[train]\nbach_size = 3\n", "bach_size"),
+        ("[model]\nd_modle = 3\n", "d_modle"),
+        ("[optim.adamw]\nbeta = 0.9\n", "beta"),
+        ("seeed = 1\n", "seeed"),
+    ] {
+        let p = dir.path().join("bad.toml");
+        std::fs::write(&p, text).unwrap();
+        let err = format!("{:#}", TrainConfig::from_file(&p).unwrap_err());
+        assert!(err.contains(field) && err.contains("bad.toml"), "{err}");
+    }
+}
