@@ -14,7 +14,6 @@ use vista::eval::prepare;
 use vista::eval::scale_consistency::{
     abs_curvature, curved_fraction, evaluate_with, valid_times, Row, RowPrediction, ScaleConfig,
 };
-use vista::model::dinov3::Dinov3Config;
 use vista::model::vista::VistaConfig;
 use vista::model::weights::{write_safetensors, Precision};
 
@@ -194,22 +193,7 @@ fn a_known_offset_is_reported_as_that_offset() {
 }
 
 fn tiny_model_config() -> VistaConfig {
-    VistaConfig {
-        encoder: Dinov3Config {
-            hidden_size: 32,
-            num_hidden_layers: 1,
-            num_attention_heads: 2,
-            intermediate_size: 64,
-            ..Default::default()
-        },
-        image_size: [64, 64],
-        d_model: 32,
-        num_heads: 2,
-        num_layers: 1,
-        action_hidden: 16,
-        head_hidden: 16,
-        ..Default::default()
-    }
+    VistaConfig::tiny(64)
 }
 
 fn write_tiny_checkpoint(path: &Path) {

@@ -5,7 +5,6 @@
 use std::sync::Arc;
 
 use burn::tensor::{Device, Tensor, TensorData};
-use vista::model::dinov3::Dinov3Config;
 use vista::model::vista::{Vista, VistaConfig};
 use vista::nav::{
     Context, FeatureMode, Frame, NavConfig, Navigator, Pose2, Prediction, Predictor, StepOutcome,
@@ -14,23 +13,8 @@ use vista::nav::{
 use vista::rng::SplitMix64;
 
 fn tiny_config() -> VistaConfig {
-    VistaConfig {
-        encoder: Dinov3Config {
-            hidden_size: 32,
-            num_hidden_layers: 1,
-            num_attention_heads: 2,
-            intermediate_size: 64,
-            ..Default::default()
-        },
-        // 64 px → 4×4 patches → a 2×2 token grid, so the decoder's 2D RoPE is exercised.
-        image_size: [64, 64],
-        d_model: 32,
-        num_heads: 2,
-        num_layers: 1,
-        action_hidden: 16,
-        head_hidden: 16,
-        ..Default::default()
-    }
+    // 64 px → 4×4 patches → a 2×2 token grid, so the decoder's 2D RoPE is exercised.
+    VistaConfig::tiny(64)
 }
 
 const HW: usize = 64;

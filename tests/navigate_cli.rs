@@ -10,7 +10,6 @@ use burn::tensor::Device;
 use image::{Rgb, RgbImage};
 use vista::data::synth::npy_pickle::write_traj_data;
 use vista::data::synth::{self, Preset, SynthArgs};
-use vista::model::dinov3::Dinov3Config;
 use vista::model::vista::VistaConfig;
 use vista::model::weights::{write_safetensors, Precision};
 use vista::nav::replay::{load_run, replay, ReplayOptions, StepRecord};
@@ -231,22 +230,7 @@ fn replay_logs_every_frame_with_the_navigators_decisions() {
 }
 
 fn write_tiny_checkpoint(path: &Path) {
-    let cfg = VistaConfig {
-        encoder: Dinov3Config {
-            hidden_size: 32,
-            num_hidden_layers: 1,
-            num_attention_heads: 2,
-            intermediate_size: 64,
-            ..Default::default()
-        },
-        image_size: [64, 64],
-        d_model: 32,
-        num_heads: 2,
-        num_layers: 1,
-        action_hidden: 16,
-        head_hidden: 16,
-        ..Default::default()
-    };
+    let cfg = VistaConfig::tiny(64);
     let model = cfg.init(&Device::flex());
     let (tensors, meta) = model.to_safetensors_parts(&cfg);
     write_safetensors(path, &tensors, &meta, Precision::F32).unwrap();

@@ -4,7 +4,6 @@
 
 use burn::tensor::{Device, Tensor, TensorData};
 use vista::data::loader::Batch;
-use vista::model::dinov3::Dinov3Config;
 use vista::model::vista::{Vista, VistaConfig};
 use vista::rng::SplitMix64;
 use vista::train::config::TrainConfig;
@@ -14,22 +13,7 @@ fn config(out: &std::path::Path) -> TrainConfig {
     let mut c = TrainConfig::default();
     c.run_name = "t".into();
     c.seed = 5;
-    c.model = VistaConfig {
-        encoder: Dinov3Config {
-            hidden_size: 32,
-            num_hidden_layers: 1,
-            num_attention_heads: 2,
-            intermediate_size: 64,
-            ..Default::default()
-        },
-        image_size: [32, 32],
-        d_model: 32,
-        num_heads: 2,
-        num_layers: 1,
-        action_hidden: 16,
-        head_hidden: 16,
-        ..Default::default()
-    };
+    c.model = VistaConfig::tiny(32);
     c.data.loader.image_size = [32, 32];
     c.train.batch_size = 4;
     c.train.micro_batch_size = 2;

@@ -535,32 +535,15 @@ pub fn model_predictor<'a>(
             Tensor::<3>::from_data(TensorData::new(flat, [b, k - 1, 4]), device)
         });
         let out = model.decode(tokens, enc.grid, history);
-        let [_, l, a] = out.action.dims();
-        let dist: Vec<f32> = out
-            .distance
-            .to_data()
-            .try_into_vec_as::<f32>()
-            .map_err(|e| anyhow::anyhow!("reading predicted distances: {e:?}"))?;
-        let act: Vec<f32> = out
-            .action
-            .to_data()
-            .try_into_vec_as::<f32>()
-            .map_err(|e| anyhow::anyhow!("reading predicted actions: {e:?}"))?;
-        Ok((0..b)
-            .map(|r| RowPrediction {
-                distance: dist[r],
-                waypoints: (0..l)
-                    .map(|j| {
-                        let v = &act[(r * l + j) * a..(r * l + j + 1) * a];
-                        // Models without angles: "no heading change", never compared (the
-                        // action loss then covers xy only).
-                        if a >= 4 {
-                            [v[0], v[1], v[2], v[3]]
-                        } else {
-                            [v[0], v[1], 1.0, 0.0]
-                        }
-                    })
-                    .collect(),
+        // Models without angles get (cos, sin) = (1, 0), never compared (the action loss then
+        // covers xy only).
+        Ok(out
+            .to_rows()
+            .map_err(anyhow::Error::msg)?
+            .into_iter()
+            .map(|(distance, waypoints)| RowPrediction {
+                distance,
+                waypoints,
             })
             .collect())
     }

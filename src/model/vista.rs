@@ -59,6 +59,27 @@ impl Default for VistaConfig {
 }
 
 impl VistaConfig {
+    /// A tiny model of the same shape (1-layer encoder and decoder, width 32) on
+    /// `image`×`image` frames: for tests and examples that need a real, fast VISTA.
+    pub fn tiny(image: usize) -> Self {
+        Self {
+            encoder: Dinov3Config {
+                hidden_size: 32,
+                num_hidden_layers: 1,
+                num_attention_heads: 2,
+                intermediate_size: 64,
+                ..Default::default()
+            },
+            image_size: [image, image],
+            d_model: 32,
+            num_heads: 2,
+            num_layers: 1,
+            action_hidden: 16,
+            head_hidden: 16,
+            ..Default::default()
+        }
+    }
+
     /// Values per waypoint: 4 with the heading, 2 without.
     pub fn action_dim(&self) -> usize {
         if self.learn_angle {
@@ -170,6 +191,35 @@ pub struct VistaOutput {
     pub distance: Tensor<1>,
     /// `[B, ℓ, 4]` (x/φ, y/φ cumulative, unit (cos, sin)) or `[B, ℓ, 2]` without angles.
     pub action: Tensor<3>,
+}
+
+impl VistaOutput {
+    /// Per row: the predicted distance and ℓ waypoints `[x, y, cos, sin]` on the host. Models
+    /// without angles get (cos, sin) = (1, 0), "no heading change".
+    pub fn to_rows(&self) -> Result<Vec<(f32, Vec<[f32; 4]>)>, String> {
+        let [b, l, a] = self.action.dims();
+        let read = |t: burn::tensor::TensorData| {
+            t.try_into_vec_as::<f32>()
+                .map_err(|e| format!("reading model output: {e:?}"))
+        };
+        let dist = read(self.distance.to_data())?;
+        let act = read(self.action.to_data())?;
+        Ok((0..b)
+            .map(|r| {
+                let wps = (0..l)
+                    .map(|j| {
+                        let v = &act[(r * l + j) * a..(r * l + j + 1) * a];
+                        if a >= 4 {
+                            [v[0], v[1], v[2], v[3]]
+                        } else {
+                            [v[0], v[1], 1.0, 0.0]
+                        }
+                    })
+                    .collect();
+                (dist[r], wps)
+            })
+            .collect())
+    }
 }
 
 impl Vista {

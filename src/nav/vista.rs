@@ -231,33 +231,15 @@ impl Predictor for VistaPredictor {
     }
 }
 
-/// Host-side predictions from the model output. Models without angles get (cos, sin) = (1, 0):
-/// "no heading change", which the controller only uses for a waypoint at the robot itself.
+/// Host-side predictions from the model output (see [`VistaOutput::to_rows`]).
 fn to_predictions(out: &VistaOutput) -> Result<Vec<Prediction>> {
-    let [b, l, a] = out.action.dims();
-    let dist = out
-        .distance
-        .to_data()
-        .try_into_vec_as::<f32>()
-        .map_err(|e| anyhow::anyhow!("{e:?}"))?;
-    let act = out
-        .action
-        .to_data()
-        .try_into_vec_as::<f32>()
-        .map_err(|e| anyhow::anyhow!("{e:?}"))?;
-    Ok((0..b)
-        .map(|i| Prediction {
-            distance: dist[i],
-            waypoints: (0..l)
-                .map(|j| {
-                    let v = &act[(i * l + j) * a..(i * l + j + 1) * a];
-                    if a >= 4 {
-                        [v[0], v[1], v[2], v[3]]
-                    } else {
-                        [v[0], v[1], 1.0, 0.0]
-                    }
-                })
-                .collect(),
+    Ok(out
+        .to_rows()
+        .map_err(anyhow::Error::msg)?
+        .into_iter()
+        .map(|(distance, waypoints)| Prediction {
+            distance,
+            waypoints,
         })
         .collect())
 }

@@ -71,7 +71,7 @@ impl Progress for Lines {
         println!("training: {total} steps ({done} done)");
     }
     fn step(&mut self, m: &StepMetrics) {
-        if m.step % self.every == 0 || m.step == self.total {
+        if m.step.is_multiple_of(self.every) || m.step == self.total {
             println!(
                 "step {}/{} epoch {} loss {:.5} action {:.5} distance {:.4} cos {:.3} lr {:.3e} enc_lr {:.3e} grad_norm {:.3} {:.1} samples/s",
                 m.step, self.total, m.epoch, m.loss, m.action_loss, m.distance_loss, m.cos_sim,

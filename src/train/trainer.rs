@@ -319,7 +319,7 @@ impl Trainer {
                 progress.step(&m);
                 if tcfg
                     .checkpoint_every_steps
-                    .is_some_and(|k| k > 0 && self.state.step % k == 0)
+                    .is_some_and(|k| k > 0 && self.state.step.is_multiple_of(k))
                 {
                     self.save()?;
                 }
