@@ -10,10 +10,12 @@ use vista::train::config::TrainConfig;
 use vista::train::trainer::{BatchSource, Quiet, StepMetrics, TrainError, Trainer};
 
 fn config(out: &std::path::Path) -> TrainConfig {
-    let mut c = TrainConfig::default();
-    c.run_name = "t".into();
-    c.seed = 5;
-    c.model = VistaConfig::tiny(32);
+    let mut c = TrainConfig {
+        run_name: "t".into(),
+        seed: 5,
+        model: VistaConfig::tiny(32),
+        ..Default::default()
+    };
     c.data.loader.image_size = [32, 32];
     c.train.batch_size = 4;
     c.train.micro_batch_size = 2;

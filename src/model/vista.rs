@@ -193,10 +193,13 @@ pub struct VistaOutput {
     pub action: Tensor<3>,
 }
 
+/// One row of [`VistaOutput`] on the host: (distance, waypoints `[x, y, cos, sin]`).
+pub type RowOutput = (f32, Vec<[f32; 4]>);
+
 impl VistaOutput {
     /// Per row: the predicted distance and ℓ waypoints `[x, y, cos, sin]` on the host. Models
     /// without angles get (cos, sin) = (1, 0), "no heading change".
-    pub fn to_rows(&self) -> Result<Vec<(f32, Vec<[f32; 4]>)>, String> {
+    pub fn to_rows(&self) -> Result<Vec<RowOutput>, String> {
         let [b, l, a] = self.action.dims();
         let read = |t: burn::tensor::TensorData| {
             t.try_into_vec_as::<f32>()
