@@ -18,18 +18,23 @@ use serde::{Deserialize, Serialize};
 
 use crate::data::trajectory::{list_images, Trajectory};
 use crate::geometry::distance;
-use crate::preprocess::preprocess_image;
 
 /// Metadata file [`build_topomap`] writes next to the node images.
 pub const TOPOMAP_META: &str = "topomap.json";
 
-/// Decodes an image file and prepares it for the encoder: planar `[3, h, w]`, resized straight to
-/// the model's size (no centre crop) and ImageNet-normalized, as `preprocess::preprocess_image`
-/// does for training. Kept here until the data loader's shared frame loader exists, so map nodes,
-/// replayed frames and evaluation samples all go through one function.
-pub fn load_frame(path: &Path, [h, w]: [usize; 2]) -> Result<Vec<f32>> {
-    let img = image::open(path).with_context(|| format!("decoding image {}", path.display()))?;
-    Ok(preprocess_image(&img, h, w))
+/// Decodes an image file and prepares it for the encoder exactly as the training loader does
+/// (centre crop to the loader's default 4:3, antialiased resize, ImageNet normalization), so map
+/// nodes, replayed frames and evaluation samples look like training frames.
+pub fn load_frame(path: &Path, size: [usize; 2]) -> Result<Vec<f32>> {
+    use crate::data::frames::{decode_file, frame_from_image, FrameSpec};
+    let spec = FrameSpec {
+        size,
+        crop_aspect: crate::data::loader::LoaderConfig::default().crop_aspect,
+    };
+    let img = decode_file(path)?;
+    let mut frame = frame_from_image(&img, crate::data::config::ImageKind::Rgb, &spec, path)?;
+    crate::preprocess::normalize(&mut frame);
+    Ok(frame)
 }
 
 /// A topological map folder: node image paths in node order.
