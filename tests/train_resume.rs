@@ -9,6 +9,10 @@ use vista::rng::SplitMix64;
 use vista::train::config::TrainConfig;
 use vista::train::trainer::{BatchSource, Quiet, StepMetrics, TrainError, Trainer};
 
+/// Burn's RNG (parameter init) is process-global: tests of one binary run on parallel threads,
+/// so those that initialize models take turns.
+static BURN_RNG: std::sync::Mutex<()> = std::sync::Mutex::new(());
+
 fn config(out: &std::path::Path) -> TrainConfig {
     let mut c = TrainConfig {
         run_name: "t".into(),
@@ -108,6 +112,7 @@ fn no_eval(
 
 #[test]
 fn resume_reproduces_the_uninterrupted_run_exactly() {
+    let _rng = BURN_RNG.lock().unwrap_or_else(|e| e.into_inner());
     let dir = tempfile::tempdir().unwrap();
     let device = Device::flex();
     // 10 samples, batch 4 → 3 steps per epoch (the last one partial), 6 in all.
@@ -162,6 +167,7 @@ fn resume_reproduces_the_uninterrupted_run_exactly() {
 
 #[test]
 fn non_finite_loss_stops_naming_the_step_and_keeps_the_last_good_checkpoint() {
+    let _rng = BURN_RNG.lock().unwrap_or_else(|e| e.into_inner());
     let dir = tempfile::tempdir().unwrap();
     let device = Device::flex();
     let mut cfg = config(dir.path());
@@ -204,6 +210,7 @@ fn non_finite_loss_stops_naming_the_step_and_keeps_the_last_good_checkpoint() {
 
 #[test]
 fn loss_curve_png_is_drawn_from_metrics() {
+    let _rng = BURN_RNG.lock().unwrap_or_else(|e| e.into_inner());
     let dir = tempfile::tempdir().unwrap();
     let device = Device::flex();
     let cfg = config(dir.path());

@@ -165,34 +165,78 @@ impl PathStack {
     }
 }
 
-struct Collect {
-    stack: PathStack,
-    out: BTreeMap<String, HostTensor>,
+/// What a walk over the module sees of one parameter, with its rank erased.
+struct ParamView<'a> {
+    /// PyTorch name.
+    name: String,
+    /// A Burn `Linear` weight (stored `[in, out]`, PyTorch `[out, in]`).
+    linear: bool,
+    /// Burn-layout shape, known without initializing the parameter.
+    shape: Vec<usize>,
+    value: &'a dyn Fn() -> HostTensor,
+    grad: &'a dyn Fn(&burn::tensor::Gradients) -> Option<HostTensor>,
 }
 
-impl ModuleVisitor for Collect {
-    fn enter_module(&mut self, name: &str, container_type: &str) {
-        self.stack.enter(name, container_type);
+impl ParamView<'_> {
+    fn torch_shape(&self) -> Vec<usize> {
+        let mut s = self.shape.clone();
+        if self.linear {
+            s.reverse();
+        }
+        s
     }
-    fn exit_module(&mut self, _name: &str, _container_type: &str) {
-        self.stack.exit();
+
+    fn torch_layout(&self, t: HostTensor) -> HostTensor {
+        if self.linear {
+            t.transposed_2d()
+        } else {
+            t
+        }
     }
-    fn visit_float<const D: usize>(&mut self, param: &Param<Tensor<D>>) {
-        let (name, linear) = self.stack.current();
-        let host = HostTensor::from_tensor(&param.val());
-        let host = if linear { host.transposed_2d() } else { host };
-        self.out.insert(name, host);
+}
+
+/// Calls `f` for every float parameter of `module`, in module order.
+fn walk<M: Module>(module: &M, f: impl FnMut(ParamView<'_>)) {
+    struct Walk<F> {
+        stack: PathStack,
+        f: F,
     }
+    impl<F: FnMut(ParamView<'_>)> ModuleVisitor for Walk<F> {
+        fn enter_module(&mut self, name: &str, container_type: &str) {
+            self.stack.enter(name, container_type);
+        }
+        fn exit_module(&mut self, _name: &str, _container_type: &str) {
+            self.stack.exit();
+        }
+        fn visit_float<const D: usize>(&mut self, param: &Param<Tensor<D>>) {
+            let (name, linear) = self.stack.current();
+            let value = || HostTensor::from_tensor(&param.val());
+            let grad = |g: &burn::tensor::Gradients| {
+                param.val().grad(g).map(|t| HostTensor::from_tensor(&t))
+            };
+            (self.f)(ParamView {
+                name,
+                linear,
+                shape: param.lazy_shape().to_vec(),
+                value: &value,
+                grad: &grad,
+            });
+        }
+    }
+    module.visit(&mut Walk {
+        stack: PathStack::default(),
+        f,
+    });
 }
 
 /// The module's parameters under their PyTorch names and layout.
 pub fn collect<M: Module>(module: &M) -> BTreeMap<String, HostTensor> {
-    let mut v = Collect {
-        stack: PathStack::default(),
-        out: BTreeMap::new(),
-    };
-    module.visit(&mut v);
-    v.out
+    let mut out = BTreeMap::new();
+    walk(module, |p| {
+        let t = p.torch_layout((p.value)());
+        out.insert(p.name, t);
+    });
+    out
 }
 
 /// Gradients of the module's parameters under their PyTorch names and layout (parameters
@@ -201,64 +245,23 @@ pub fn collect_grads<M: Module>(
     module: &M,
     grads: &burn::tensor::Gradients,
 ) -> BTreeMap<String, HostTensor> {
-    struct Grads<'a> {
-        stack: PathStack,
-        grads: &'a burn::tensor::Gradients,
-        out: BTreeMap<String, HostTensor>,
-    }
-    impl ModuleVisitor for Grads<'_> {
-        fn enter_module(&mut self, name: &str, container_type: &str) {
-            self.stack.enter(name, container_type);
+    let mut out = BTreeMap::new();
+    walk(module, |p| {
+        if let Some(g) = (p.grad)(grads) {
+            let t = p.torch_layout(g);
+            out.insert(p.name, t);
         }
-        fn exit_module(&mut self, _name: &str, _container_type: &str) {
-            self.stack.exit();
-        }
-        fn visit_float<const D: usize>(&mut self, param: &Param<Tensor<D>>) {
-            let (name, linear) = self.stack.current();
-            if let Some(g) = param.val().grad(self.grads) {
-                let host = HostTensor::from_tensor(&g);
-                let host = if linear { host.transposed_2d() } else { host };
-                self.out.insert(name, host);
-            }
-        }
-    }
-    let mut v = Grads {
-        stack: PathStack::default(),
-        grads,
-        out: BTreeMap::new(),
-    };
-    module.visit(&mut v);
-    v.out
+    });
+    out
 }
 
 /// Names and PyTorch-layout shapes the module expects, without reading values.
 pub fn expected_shapes<M: Module>(module: &M) -> BTreeMap<String, Vec<usize>> {
-    struct Shapes {
-        stack: PathStack,
-        out: BTreeMap<String, Vec<usize>>,
-    }
-    impl ModuleVisitor for Shapes {
-        fn enter_module(&mut self, name: &str, container_type: &str) {
-            self.stack.enter(name, container_type);
-        }
-        fn exit_module(&mut self, _name: &str, _container_type: &str) {
-            self.stack.exit();
-        }
-        fn visit_float<const D: usize>(&mut self, param: &Param<Tensor<D>>) {
-            let (name, linear) = self.stack.current();
-            let mut shape = param.lazy_shape().to_vec();
-            if linear {
-                shape.reverse();
-            }
-            self.out.insert(name, shape);
-        }
-    }
-    let mut v = Shapes {
-        stack: PathStack::default(),
-        out: BTreeMap::new(),
-    };
-    module.visit(&mut v);
-    v.out
+    let mut out = BTreeMap::new();
+    walk(module, |p| {
+        out.insert(p.name.clone(), p.torch_shape());
+    });
+    out
 }
 
 struct Apply<'a> {

@@ -149,6 +149,8 @@ impl Trainer {
     }
 
     /// The model built from `config` on the autodiff device, seeded from `config.seed`.
+    /// Burn's RNG is process-global: the init is reproducible as long as nothing else in the
+    /// process draws from it at the same time (one training per process, as `vista-train`).
     pub fn init_model(config: &TrainConfig, device: &Device) -> Vista {
         device.seed(mix64(config.seed ^ 0x1417));
         config.model.init(&device.clone().autodiff())
