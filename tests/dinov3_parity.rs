@@ -7,8 +7,7 @@ use vista::model::dinov3::{rope_tables, seeded_hf_weights, Dinov3, Dinov3Config}
 use vista::model::weights::HostTensor;
 
 fn tiny_config() -> Dinov3Config {
-    let path = fixture("dinov3/tiny/config.json");
-    Dinov3Config::from_hf_json(&std::fs::read_to_string(&path).unwrap(), &path).unwrap()
+    tiny_encoder_config()
 }
 
 fn tiny_model(device: &burn::tensor::Device) -> Dinov3 {

@@ -10,8 +10,7 @@ use vista::model::pretrained::{load_dinov3, save_dinov3, WeightSource};
 use vista::model::weights::{write_safetensors, HostTensor, Precision, WeightsError};
 
 fn tiny() -> (Dinov3Config, BTreeMap<String, HostTensor>) {
-    let path = fixture("dinov3/tiny/config.json");
-    let cfg = Dinov3Config::from_hf_json(&std::fs::read_to_string(&path).unwrap(), &path).unwrap();
+    let cfg = tiny_encoder_config();
     (cfg, load_fixture("dinov3/tiny/model.safetensors"))
 }
 

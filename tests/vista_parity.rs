@@ -6,31 +6,12 @@ mod common;
 
 use burn::tensor::{Device, Tensor};
 use common::*;
-use vista::model::dinov3::Dinov3Config;
 use vista::model::vista::{Vista, VistaConfig};
 use vista::model::weights::{self, HostTensor};
 use vista::train::loss::{vista_loss, Labels, LossConfig};
 
 fn tiny_config(use_action_history: bool) -> VistaConfig {
-    let path = fixture("dinov3/tiny/config.json");
-    let encoder =
-        Dinov3Config::from_hf_json(&std::fs::read_to_string(&path).unwrap(), &path).unwrap();
-    VistaConfig {
-        encoder,
-        image_size: [64, 64],
-        d_model: 64,
-        num_heads: 4,
-        num_layers: 2,
-        ff_mult: 4,
-        dropout: 0.0,
-        action_hidden: 32,
-        head_hidden: 32,
-        context: 5,
-        horizon: 5,
-        use_action_history,
-        learn_angle: true,
-        decoder_rope_base: 100.0,
-    }
+    tiny_vista_config(use_action_history)
 }
 
 fn tiny_model(device: &Device, ah: bool) -> Vista {

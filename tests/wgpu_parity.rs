@@ -6,26 +6,13 @@ mod common;
 
 use burn::tensor::Device;
 use common::*;
-use vista::model::dinov3::Dinov3Config;
 use vista::model::vista::VistaConfig;
 use vista::model::weights::{self, HostTensor};
 use vista::train::loss::{vista_loss, Labels, LossConfig};
 use vista::train::optim::{clip_global_norm, grads_by_name, AdamW, AdamWConfig};
 
 fn config() -> VistaConfig {
-    let path = fixture("dinov3/tiny/config.json");
-    let encoder =
-        Dinov3Config::from_hf_json(&std::fs::read_to_string(&path).unwrap(), &path).unwrap();
-    VistaConfig {
-        encoder,
-        image_size: [64, 64],
-        d_model: 64,
-        num_heads: 4,
-        num_layers: 2,
-        action_hidden: 32,
-        head_hidden: 32,
-        ..Default::default()
-    }
+    tiny_vista_config(true)
 }
 
 /// Forward outputs, loss, and the weights after one clipped AdamW step.

@@ -48,3 +48,30 @@ pub fn assert_close(name: &str, got: &HostTensor, want: &HostTensor, atol: f32) 
     let d = max_abs_diff(&got.data, &want.data);
     assert!(d <= atol, "{name}: max abs diff {d:e} > {atol:e}");
 }
+
+/// The encoder config of the tiny transformers fixture (`tests/fixtures/dinov3/tiny`).
+pub fn tiny_encoder_config() -> vista::model::dinov3::Dinov3Config {
+    let path = fixture("dinov3/tiny/config.json");
+    let text = std::fs::read_to_string(&path).unwrap();
+    vista::model::dinov3::Dinov3Config::from_hf_json(&text, &path).unwrap()
+}
+
+/// The VISTA config of the tiny PyTorch-reference fixture (`tests/fixtures/vista/tiny`).
+pub fn tiny_vista_config(use_action_history: bool) -> vista::model::vista::VistaConfig {
+    vista::model::vista::VistaConfig {
+        encoder: tiny_encoder_config(),
+        image_size: [64, 64],
+        d_model: 64,
+        num_heads: 4,
+        num_layers: 2,
+        ff_mult: 4,
+        dropout: 0.0,
+        action_hidden: 32,
+        head_hidden: 32,
+        context: 5,
+        horizon: 5,
+        use_action_history,
+        learn_angle: true,
+        decoder_rope_base: 100.0,
+    }
+}
