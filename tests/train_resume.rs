@@ -2,8 +2,10 @@
 //! gradient accumulation and checkpoints work, and a non-finite loss stops the run naming the
 //! step while the last good checkpoint stays loadable.
 
+mod common;
+
 use burn::tensor::{Device, Tensor, TensorData};
-use vista::data::loader::Batch;
+use common::mem_source::MemSource;
 use vista::model::vista::{Vista, VistaConfig};
 use vista::rng::SplitMix64;
 use vista::train::config::TrainConfig;
@@ -28,70 +30,6 @@ fn config(out: &std::path::Path) -> TrainConfig {
     c.train.out_dir = out.to_path_buf();
     c.optim.schedule.warmup_epochs = 1.0;
     c
-}
-
-/// Batches that are a pure function of (epoch, position): the loader's contract.
-struct MemSource {
-    len: usize,
-    device: Device,
-    nan_at_sample: Option<usize>,
-}
-
-impl MemSource {
-    fn sample(&self, epoch: u64, pos: usize) -> [Vec<f32>; 5] {
-        // A per-epoch permutation, then per-sample values.
-        let mut order: Vec<usize> = (0..self.len).collect();
-        SplitMix64::derive(9, &[epoch]).shuffle(&mut order);
-        let i = order[pos];
-        let mut g = SplitMix64::derive(9, &[1000 + i as u64]);
-        let mut v = |n: usize| (0..n).map(|_| g.normal() as f32).collect::<Vec<f32>>();
-        let mut dist = vec![(i % 7) as f32];
-        if self.nan_at_sample == Some(i) {
-            dist[0] = f32::NAN;
-        }
-        [v(5 * 3 * 32 * 32), v(3 * 32 * 32), v(16), v(20), dist]
-    }
-}
-
-impl BatchSource for MemSource {
-    fn epoch_len(&self) -> usize {
-        self.len
-    }
-    fn batches<'a>(
-        &'a self,
-        epoch: u64,
-        start: usize,
-        bs: usize,
-    ) -> Box<dyn Iterator<Item = anyhow::Result<Batch>> + 'a> {
-        Box::new((start..self.len).step_by(bs).map(move |s| {
-            let idx: Vec<usize> = (s..(s + bs).min(self.len)).collect();
-            let b = idx.len();
-            let mut cols: [Vec<f32>; 5] = Default::default();
-            for &p in &idx {
-                for (c, v) in cols.iter_mut().zip(self.sample(epoch, p)) {
-                    c.extend(v);
-                }
-            }
-            let d = &self.device;
-            let t = |v: &Vec<f32>, shape: Vec<usize>| TensorData::new(v.clone(), shape);
-            Ok(Batch {
-                obs: Tensor::from_data(t(&cols[0], vec![b, 5, 3, 32, 32]), d),
-                goal: Tensor::from_data(t(&cols[1], vec![b, 3, 32, 32]), d),
-                history: Tensor::from_data(t(&cols[2], vec![b, 4, 4]), d),
-                action: Tensor::from_data(t(&cols[3], vec![b, 5, 4]), d),
-                distance: Tensor::from_data(t(&cols[4], vec![b]), d),
-                action_mask: Tensor::from_data(
-                    TensorData::new(idx.iter().map(|p| (p % 2) as f32).collect::<Vec<_>>(), [b]),
-                    d,
-                ),
-                datasets: vec!["mem".into(); b],
-                keys: vec![],
-                positions: idx.clone(),
-                flipped: vec![false; b],
-                span: s..s + b,
-            })
-        }))
-    }
 }
 
 fn losses(run: &std::path::Path) -> Vec<(u64, f64)> {
@@ -232,4 +170,187 @@ fn loss_curve_png_is_drawn_from_metrics() {
     assert_eq!(img.dimensions(), (800, 480));
     let blue = img.pixels().filter(|p| p.0 == [30, 80, 220]).count();
     assert!(blue > 50, "the training curve is drawn ({blue} px)");
+}
+
+fn eval_by_epoch(
+    vals: &'static [f64],
+) -> impl FnMut(
+    &Vista,
+    &vista::train::checkpoint::TrainState,
+) -> anyhow::Result<Vec<vista::train::trainer::EvalMetrics>> {
+    move |_, s| {
+        Ok(vec![vista::train::trainer::EvalMetrics {
+            step: s.step,
+            epoch: s.epoch,
+            dataset: "mem".into(),
+            samples: 1,
+            loss: vals[(s.epoch - 1) as usize],
+            action_loss: 0.0,
+            distance_loss: 0.0,
+            cos_sim: 0.0,
+        }])
+    }
+}
+
+fn best_name(run: &std::path::Path) -> String {
+    std::fs::read_to_string(run.join("best"))
+        .unwrap()
+        .trim()
+        .to_string()
+}
+
+/// The `best` bookkeeping is in the state it is saved with, so a resumed run compares a worse
+/// epoch against the true best (the old order saved first: a resume saw the previous best).
+#[test]
+fn a_resumed_run_keeps_the_true_best_checkpoint() {
+    let _rng = BURN_RNG.lock().unwrap_or_else(|e| e.into_inner());
+    let dir = tempfile::tempdir().unwrap();
+    let device = Device::flex();
+    let src = MemSource {
+        len: 8,
+        device: device.clone().autodiff(),
+        nan_at_sample: None,
+    };
+    let mut cfg = config(dir.path());
+    cfg.train.epochs = 3;
+    cfg.train.eval = true;
+    cfg.train.max_steps = Some(4); // 2 steps per epoch: stop after epoch 2
+    let vals: &'static [f64] = &[5.0, 3.0, 4.0];
+    let mut t = Trainer::new(cfg.clone(), Trainer::init_model(&cfg, &device), device.clone());
+    t.fit(&src, eval_by_epoch(vals), &mut Quiet).unwrap();
+    let run = cfg.run_dir();
+    assert_eq!(best_name(&run), "step-000004");
+    let saved = vista::train::checkpoint::load(&run.join("step-000004")).unwrap();
+    assert_eq!(saved.state.best_val_loss, Some(3.0));
+    drop(t);
+
+    cfg.train.max_steps = None;
+    let mut t = Trainer::resume(cfg.clone(), &run, device.clone()).unwrap();
+    t.fit(&src, eval_by_epoch(vals), &mut Quiet).unwrap();
+    assert_eq!(t.state.step, 6);
+    assert_eq!(best_name(&run), "step-000004", "epoch 3 (4.0) is worse than epoch 2 (3.0)");
+}
+
+/// Resume refuses a changed config, naming every field, unless told to accept it; a changed
+/// model is refused even then.
+#[test]
+fn resume_refuses_a_changed_config_listing_the_fields() {
+    let _rng = BURN_RNG.lock().unwrap_or_else(|e| e.into_inner());
+    let dir = tempfile::tempdir().unwrap();
+    let device = Device::flex();
+    let src = MemSource {
+        len: 8,
+        device: device.clone().autodiff(),
+        nan_at_sample: None,
+    };
+    let mut cfg = config(dir.path());
+    cfg.train.max_steps = Some(1);
+    let mut t = Trainer::new(cfg.clone(), Trainer::init_model(&cfg, &device), device.clone());
+    t.fit(&src, no_eval, &mut Quiet).unwrap();
+    let run = cfg.run_dir();
+    drop(t);
+
+    // Free fields: where it stops and how it logs.
+    let mut same = cfg.clone();
+    same.train.max_steps = Some(3);
+    same.train.log_every = 9;
+    Trainer::resume(same, &run, device.clone()).unwrap();
+
+    let mut changed = cfg.clone();
+    changed.train.batch_size = 2;
+    changed.seed = 99;
+    changed.data.sample.max_goal = 7;
+    let err = Trainer::resume(changed.clone(), &run, device.clone())
+        .err()
+        .expect("a changed config is refused")
+        .to_string();
+    for f in ["train.batch_size", "seed", "data.sample.max_goal", "--allow-config-change"] {
+        assert!(err.contains(f), "{f} missing from: {err}");
+    }
+    assert!(!err.contains("max_steps"), "{err}");
+    let (t, notes) = Trainer::resume_with(changed, &run, device.clone(), true).unwrap();
+    assert_eq!(t.config.train.batch_size, 2);
+    assert_eq!(notes.len(), 3, "{notes:?}");
+
+    let mut model = cfg.clone();
+    model.model.num_heads = 4;
+    let err = Trainer::resume_with(model, &run, device.clone(), true)
+        .err()
+        .expect("a changed model is refused")
+        .to_string();
+    assert!(err.contains("model.num_heads"), "{err}");
+}
+
+/// A NaN or infinite global gradient norm stops the step before the update (NaN passed the
+/// old `coef < 1` test unclipped, and the update was applied).
+#[test]
+fn a_non_finite_gradient_norm_stops_before_the_update() {
+    let _rng = BURN_RNG.lock().unwrap_or_else(|e| e.into_inner());
+    let dir = tempfile::tempdir().unwrap();
+    let device = Device::flex();
+    let src = MemSource {
+        len: 4,
+        device: device.clone().autodiff(),
+        nan_at_sample: None,
+    };
+    let cfg = config(dir.path());
+    let mut t = Trainer::new(cfg.clone(), Trainer::init_model(&cfg, &device), device.clone());
+    let batch = src.batches(0, 0, 2).next().unwrap().unwrap();
+    for bad in [f32::NAN, f32::INFINITY] {
+        let (_, mut grads) = t.micro_step(&batch, 0);
+        let name = "decoder.layers.0.mlp.fc1.weight".to_string();
+        let g = grads[&name].clone();
+        grads.insert(name, g.clone() + bad);
+        let before = vista::model::weights::collect(&t.model);
+        let err = t.apply_gradients(grads, 2).unwrap_err();
+        assert!(
+            matches!(err, TrainError::NonFinite { what: "gradient norm", step: 0, .. }),
+            "{err}"
+        );
+        assert!(err.to_string().contains("step 0"), "{err}");
+        assert_eq!(t.state.step, 0);
+        assert_eq!(vista::model::weights::collect(&t.model), before, "no update applied");
+    }
+}
+
+/// A frozen encoder gets no backward pass and no share of the clipping norm.
+#[test]
+fn a_frozen_encoder_has_no_gradients_and_stays_put() {
+    let _rng = BURN_RNG.lock().unwrap_or_else(|e| e.into_inner());
+    let dir = tempfile::tempdir().unwrap();
+    let device = Device::flex();
+    let src = MemSource {
+        len: 4,
+        device: device.clone().autodiff(),
+        nan_at_sample: None,
+    };
+    let mut cfg = config(dir.path());
+    cfg.optim.freeze_encoder = true;
+    let mut t = Trainer::new(cfg.clone(), Trainer::init_model(&cfg, &device), device.clone());
+    let batch = src.batches(0, 0, 2).next().unwrap().unwrap();
+    let (_, grads) = t.micro_step(&batch, 0);
+    assert!(!grads.is_empty());
+    let enc: Vec<&String> = grads.keys().filter(|k| k.starts_with("encoder.")).collect();
+    assert!(enc.is_empty(), "encoder gradients computed: {enc:?}");
+    assert!(grads.contains_key("projector.conv1.weight") || grads.keys().any(|k| k.starts_with("projector.")));
+    let norm = vista::train::optim::global_norm(&grads);
+    let before = vista::model::weights::collect(&t.model.encoder);
+    let (reported, _, enc_lr) = t.apply_gradients(grads, 2).unwrap();
+    assert!((reported - norm).abs() <= 1e-9 * norm.max(1.0), "{reported} vs {norm}");
+    assert!(enc_lr > 0.0);
+    assert_eq!(vista::model::weights::collect(&t.model.encoder), before);
+}
+
+/// The authors' element-wise clamp: every gradient value ends up within ±v before the step.
+#[test]
+fn value_clipping_clamps_every_element() {
+    let device = Device::flex();
+    let mut g = vista::train::optim::GradMap::new();
+    g.insert(
+        "a".into(),
+        Tensor::from_data(TensorData::new(vec![-3.0f32, 0.5, 2.0, -0.25], [4]), &device),
+    );
+    vista::train::optim::clip_value(&mut g, 1.0);
+    let v = g["a"].to_data().to_vec::<f32>().unwrap();
+    assert_eq!(v, vec![-1.0, 0.5, 1.0, -0.25]);
 }

@@ -8,9 +8,8 @@ use clap::Parser;
 use vista::backend::Backend;
 use vista::data::loader::{test_loaders, Loader};
 use vista::data::{DataConfig, SampleIndex, Split};
-use vista::model::pretrained::{load_dinov3, WeightSource};
 use vista::train::config::TrainConfig;
-use vista::train::trainer::{evaluate, TrainError, Trainer};
+use vista::train::trainer::{evaluate, EncoderConfigPolicy, TrainError, Trainer};
 
 #[derive(Parser)]
 #[command(about = "Train VISTA (scale-aware visual navigation)")]
@@ -41,6 +40,14 @@ struct Args {
     /// Encoder weights: a Hugging Face folder or Hub id (e.g. facebook/dinov3-vits16-pretrain-lvd1689m).
     #[arg(long)]
     init_encoder: Option<String>,
+    /// With --init-encoder: stop when the folder's config.json differs from the run's
+    /// [model.encoder], listing the fields, instead of adopting the folder's config.
+    #[arg(long)]
+    refuse_encoder_mismatch: bool,
+    /// With --resume: accept a config whose training fields (batch size, epochs, seed, data, …)
+    /// differ from the checkpoint's. The model can never change.
+    #[arg(long)]
+    allow_config_change: bool,
 }
 
 fn run(args: Args) -> anyhow::Result<()> {
@@ -112,7 +119,14 @@ fn run(args: Args) -> anyhow::Result<()> {
 
     let run_dir = cfg.run_dir();
     let mut trainer = match &args.resume {
-        Some(from) => Trainer::resume(cfg.clone(), from, device.clone())?,
+        Some(from) => {
+            let (t, notes) =
+                Trainer::resume_with(cfg.clone(), from, device.clone(), args.allow_config_change)?;
+            for n in notes {
+                println!("{n}");
+            }
+            t
+        }
         None => {
             if vista::train::checkpoint::latest(&run_dir).is_some() {
                 anyhow::bail!(
@@ -121,12 +135,23 @@ fn run(args: Args) -> anyhow::Result<()> {
                     run_dir.display()
                 );
             }
-            let mut model = Trainer::init_model(&cfg, &device);
-            if let Some(src) = &cfg.init_encoder {
-                let enc = load_dinov3(&WeightSource::parse(src), &device.clone().autodiff())?;
-                model.encoder = enc;
-                println!("encoder initialized from {src}");
-            }
+            let model = match cfg.init_encoder.clone() {
+                None => Trainer::init_model(&cfg, &device),
+                Some(src) => {
+                    let policy = if args.refuse_encoder_mismatch {
+                        EncoderConfigPolicy::Refuse
+                    } else {
+                        EncoderConfigPolicy::Adopt
+                    };
+                    let (model, changed) =
+                        Trainer::init_model_from_encoder(&mut cfg, &src, policy, &device)?;
+                    for d in &changed {
+                        println!("model.encoder adopted from {src}: {d}");
+                    }
+                    println!("encoder initialized from {src}");
+                    model
+                }
+            };
             Trainer::new(cfg.clone(), model, device.clone())
         }
     };
@@ -139,6 +164,7 @@ fn run(args: Args) -> anyhow::Result<()> {
         cfg.train.micro_batch_size,
         cfg.train.epochs
     );
+    let cfg = trainer.config.clone();
     let mut progress = vista::train::progress::for_stdout(cfg.train.log_every);
     let eval_cfg = cfg.clone();
     let result = trainer.fit(

@@ -6,7 +6,7 @@ use burn::nn::{
     Dropout, DropoutConfig, Embedding, EmbeddingConfig, LayerNorm, LayerNormConfig, Linear,
     LinearConfig,
 };
-use burn::tensor::activation::gelu;
+use burn::tensor::activation::{gelu, softmax};
 use burn::tensor::{Device, Tensor, TensorData};
 
 use super::dinov3::{attention_core, merge_heads, split_heads};
@@ -116,12 +116,21 @@ impl ImageRope {
 }
 
 impl SelfAttention {
-    pub fn forward(&self, x: Tensor<3>, rope: &ImageRope) -> Tensor<3> {
+    /// `dropout` acts on the attention probabilities (as `nn.MultiheadAttention`'s); it is the
+    /// identity outside training.
+    pub fn forward(&self, x: Tensor<3>, rope: &ImageRope, dropout: &Dropout) -> Tensor<3> {
         let h = self.num_heads;
         let q = rope.apply(split_heads(self.q_proj.forward(x.clone()), h));
         let k = rope.apply(split_heads(self.k_proj.forward(x.clone()), h));
         let v = split_heads(self.v_proj.forward(x), h);
-        self.o_proj.forward(merge_heads(attention_core(q, k, v)))
+        let out = if dropout.prob > 0.0 && v.is_autodiff() {
+            let dh = q.dims()[3];
+            let p = softmax(q.matmul(k.swap_dims(2, 3)) * (dh as f64).powf(-0.5), 3);
+            dropout.forward(p).matmul(v)
+        } else {
+            attention_core(q, k, v)
+        };
+        self.o_proj.forward(merge_heads(out))
     }
 
     /// Attention probabilities `[B, H, N, N]` (for tests and inspection).
@@ -135,14 +144,16 @@ impl SelfAttention {
 }
 
 impl DecoderLayer {
+    /// `nn.TransformerEncoderLayer(norm_first=True)`: dropout on the attention weights, on the
+    /// attention output, between the feed-forward's layers, and on its output.
     pub fn forward(&self, x: Tensor<3>, rope: &ImageRope) -> Tensor<3> {
-        let a = self.attention.forward(self.norm1.forward(x.clone()), rope);
-        let x = x + self.dropout.forward(a);
-        let m = self
-            .mlp
-            .fc2
-            .forward(gelu(self.mlp.fc1.forward(self.norm2.forward(x.clone()))));
-        x + self.dropout.forward(m)
+        let d = &self.dropout;
+        let a = self
+            .attention
+            .forward(self.norm1.forward(x.clone()), rope, d);
+        let x = x + d.forward(a);
+        let hidden = d.forward(gelu(self.mlp.fc1.forward(self.norm2.forward(x.clone()))));
+        x + d.forward(self.mlp.fc2.forward(hidden))
     }
 }
 
@@ -181,7 +192,11 @@ impl DecoderConfig {
             })
             .collect();
         Decoder {
-            temporal_embedding: EmbeddingConfig::new(self.frames, d).init(device),
+            // Zeros at init, as the authors' `nn.Parameter(torch.zeros(...))`; Burn's Embedding
+            // draws N(0, 1), a norm of ~22.6 per frame at d = 512 that swamps the image tokens.
+            temporal_embedding: EmbeddingConfig::new(self.frames, d)
+                .with_initializer(burn::nn::Initializer::Zeros)
+                .init(device),
             layers,
             rope_base: self.rope_base,
         }

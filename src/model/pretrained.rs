@@ -88,17 +88,26 @@ impl WeightSource {
     }
 }
 
-/// Builds the encoder from its `config.json` and loads `model.safetensors` strictly.
-pub fn load_dinov3(source: &WeightSource, device: &Device) -> Result<Dinov3, EncoderError> {
+/// The encoder config a source's `config.json` describes, and the path of its weights.
+pub fn read_config(source: &WeightSource) -> Result<(Dinov3Config, PathBuf), EncoderError> {
     let (cfg_path, st_path) = source.resolve()?;
     let text = std::fs::read_to_string(&cfg_path).map_err(|e| EncoderError::Config {
         path: cfg_path.clone(),
         message: e.to_string(),
     })?;
-    let config = Dinov3Config::from_hf_json(&text, &cfg_path)?;
-    let (tensors, _) = weights::read_safetensors(&st_path)?;
-    let model = config.init(device);
+    Ok((Dinov3Config::from_hf_json(&text, &cfg_path)?, st_path))
+}
+
+/// Loads `source`'s weights strictly into `model`, an encoder built from `source`'s config.
+pub fn load_weights(model: Dinov3, st_path: &Path) -> Result<Dinov3, EncoderError> {
+    let (tensors, _) = weights::read_safetensors(st_path)?;
     Ok(model.load_tensors(&tensors, true, &st_path.display().to_string())?)
+}
+
+/// Builds the encoder from its `config.json` and loads `model.safetensors` strictly.
+pub fn load_dinov3(source: &WeightSource, device: &Device) -> Result<Dinov3, EncoderError> {
+    let (config, st_path) = read_config(source)?;
+    load_weights(config.init(device), &st_path)
 }
 
 /// Writes the encoder back in the Hugging Face layout (`config.json` + `model.safetensors`).

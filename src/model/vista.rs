@@ -46,7 +46,10 @@ impl Default for VistaConfig {
             num_heads: 8,
             num_layers: 6,
             ff_mult: 4,
-            dropout: 0.0,
+            // The authors' decoder (a RoFormer from a module their public repository does not
+            // contain) cannot be read; ViNT's, `nn.TransformerEncoderLayer`, defaults to 0.1
+            // on the attention weights, after attention, inside and after the feed-forward.
+            dropout: 0.1,
             action_hidden: 256,
             head_hidden: 256,
             context: 5,
@@ -115,6 +118,82 @@ impl VistaConfig {
             return Err("context and horizon must be ≥ 1".into());
         }
         Ok(())
+    }
+
+    /// The config fields that the weights' shapes contradict, as "field: config X, tensors Y".
+    /// Shapes cannot show a head count or a RoPE base: those rely on the writer recording the
+    /// config of the module it trained (the trainer does, `--init-encoder` included).
+    pub fn disagreements(&self, tensors: &super::weights::TensorMap) -> Vec<String> {
+        let dim = |name: &str, i: usize| tensors.get(name).and_then(|t| t.shape.get(i).copied());
+        let layers = |prefix: &str| {
+            tensors
+                .keys()
+                .filter_map(|k| k.strip_prefix(prefix)?.split('.').next()?.parse::<usize>().ok())
+                .max()
+                .map(|n| n + 1)
+        };
+        let e = &self.encoder;
+        let d = self.d_model;
+        let checks: [(&str, usize, Option<usize>); 12] = [
+            ("encoder.hidden_size", e.hidden_size, dim("encoder.embeddings.cls_token", 2)),
+            (
+                "encoder.num_register_tokens",
+                e.num_register_tokens,
+                dim("encoder.embeddings.register_tokens", 1),
+            ),
+            (
+                "encoder.patch_size",
+                e.patch_size,
+                dim("encoder.embeddings.patch_embeddings.weight", 2),
+            ),
+            ("encoder.num_hidden_layers", e.num_hidden_layers, layers("encoder.layer.")),
+            (
+                "encoder.intermediate_size",
+                e.intermediate_size,
+                dim("encoder.layer.0.mlp.up_proj.weight", 0),
+            ),
+            ("d_model", d, dim("decoder.temporal_embedding.weight", 1)),
+            (
+                "context",
+                self.context,
+                dim("decoder.temporal_embedding.weight", 0).map(|f| f.saturating_sub(1)),
+            ),
+            ("num_layers", self.num_layers, layers("decoder.layers.")),
+            (
+                "ff_mult",
+                self.ff_mult,
+                dim("decoder.layers.0.mlp.fc1.weight", 0).map(|f| f / d.max(1)),
+            ),
+            ("head_hidden", self.head_hidden, dim("distance_head.fc1.weight", 0)),
+            (
+                "horizon",
+                self.horizon,
+                dim("action_head.fc2.weight", 0).map(|n| n / self.action_dim()),
+            ),
+            (
+                "use_action_history",
+                self.use_action_history as usize,
+                Some(tensors.contains_key("action_history.fc1.weight") as usize),
+            ),
+        ];
+        let mut out: Vec<String> = checks
+            .iter()
+            .filter_map(|(field, cfg, got)| match got {
+                Some(g) if g != cfg => Some(format!("{field}: config {cfg}, tensors {g}")),
+                _ => None,
+            })
+            .collect();
+        if self.use_action_history {
+            if let Some(h) = dim("action_history.fc1.weight", 0) {
+                if h != self.action_hidden {
+                    out.push(format!(
+                        "action_hidden: config {}, tensors {h}",
+                        self.action_hidden
+                    ));
+                }
+            }
+        }
+        out
     }
 
     pub fn init(&self, device: &Device) -> Vista {
@@ -229,9 +308,30 @@ impl Vista {
     /// Encoder + projector for a batch of images `[N, 3, H, W]`; `coord_scale` is the encoder's
     /// train-time RoPE augmentation (1.0 in eval).
     pub fn encode_frames(&self, images: Tensor<4>, coord_scale: f64) -> FrameTokens {
-        let enc = self.encoder.forward_with(images, coord_scale, None);
-        let grid = (enc.grid.0 / 2, enc.grid.1 / 2);
-        let tokens = self.projector.forward(enc.patch_tokens(), enc.grid);
+        self.encode_frames_with(images, coord_scale, true)
+    }
+
+    /// [`Self::encode_frames`]; with `train_encoder = false` the encoder runs on the inner
+    /// (non-autodiff) backend and its tokens re-enter the graph as constants: a frozen encoder
+    /// records no graph and gets no backward pass.
+    pub fn encode_frames_with(
+        &self,
+        images: Tensor<4>,
+        coord_scale: f64,
+        train_encoder: bool,
+    ) -> FrameTokens {
+        let (patches, enc_grid) = if train_encoder || !images.is_autodiff() {
+            let enc = self.encoder.forward_with(images, coord_scale, None);
+            (enc.patch_tokens(), enc.grid)
+        } else {
+            let enc = self
+                .encoder
+                .valid()
+                .forward_with(images.inner(), coord_scale, None);
+            (enc.patch_tokens().autodiff(), enc.grid)
+        };
+        let grid = (enc_grid.0 / 2, enc_grid.1 / 2);
+        let tokens = self.projector.forward(patches, enc_grid);
         FrameTokens { tokens, grid }
     }
 
@@ -244,6 +344,19 @@ impl Vista {
         history: Option<Tensor<3>>,
         coord_scale: f64,
     ) -> VistaOutput {
+        self.forward_with(obs, goal, history, coord_scale, true)
+    }
+
+    /// [`Self::forward`], with the encoder outside the autodiff graph when `train_encoder` is
+    /// false (see [`Self::encode_frames_with`]).
+    pub fn forward_with(
+        &self,
+        obs: Tensor<5>,
+        goal: Tensor<4>,
+        history: Option<Tensor<3>>,
+        coord_scale: f64,
+        train_encoder: bool,
+    ) -> VistaOutput {
         let [b, k, c, h, w] = obs.dims();
         assert_eq!(
             k, self.context,
@@ -252,7 +365,7 @@ impl Vista {
         );
         let images =
             Tensor::cat(vec![obs, goal.unsqueeze_dim(1)], 1).reshape([b * (k + 1), c, h, w]);
-        let frames = self.encode_frames(images, coord_scale);
+        let frames = self.encode_frames_with(images, coord_scale, train_encoder);
         let [_, t, d] = frames.tokens.dims();
         let tokens = frames.tokens.reshape([b, k + 1, t, d]);
         self.decode(tokens, frames.grid, history)
@@ -302,7 +415,9 @@ impl Vista {
         }
     }
 
-    /// xy deltas → cumulative positions; (cos, sin) → unit vectors (x / max(‖x‖, 1e-12)).
+    /// xy deltas → cumulative positions; (cos, sin) → unit vectors (x / max(‖x‖, 1e-12), as
+    /// `F.normalize`). The clamp is on ‖x‖² so that an exactly zero (cos, sin) output has a zero
+    /// gradient through the norm, as in PyTorch, rather than NaN from sqrt'(0).
     fn finish_action(&self, raw: Tensor<3>) -> Tensor<3> {
         let [b, l, a] = raw.dims();
         let xy = raw.clone().slice([0..b, 0..l, 0..2]).cumsum(1);
@@ -310,7 +425,7 @@ impl Vista {
             return xy;
         }
         let ang = raw.slice([0..b, 0..l, 2..4]);
-        let norm = ang.clone().square().sum_dim(2).sqrt().clamp_min(1e-12);
+        let norm = ang.clone().square().sum_dim(2).clamp_min(1e-24).sqrt();
         Tensor::cat(vec![xy, ang / norm], 2)
     }
 
@@ -361,6 +476,13 @@ impl Vista {
         let config: VistaConfig =
             serde_json::from_str(json).map_err(|e| bad(format!("{META_MODEL_CONFIG}: {e}")))?;
         config.validate().map_err(bad)?;
+        let wrong = config.disagreements(&tensors);
+        if !wrong.is_empty() {
+            return Err(bad(format!(
+                "`{META_MODEL_CONFIG}` disagrees with the tensors: {}",
+                wrong.join("; ")
+            )));
+        }
         let model = super::weights::load(
             config.init(device),
             &tensors,
@@ -368,5 +490,46 @@ impl Vista {
             &path.display().to_string(),
         )?;
         Ok((model, config))
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::model::weights;
+
+    /// The authors start the temporal embedding at zero (Burn's Embedding draws N(0, 1)).
+    #[test]
+    fn temporal_embedding_starts_at_zero() {
+        let m = VistaConfig::tiny(32).init(&Device::flex());
+        let w = m.decoder.temporal_embedding.weight.val();
+        assert_eq!(w.dims(), [6, 32]);
+        assert_eq!(w.abs().max().into_scalar::<f32>(), 0.0);
+    }
+
+    /// An exactly zero (cos, sin) output has finite gradients (sqrt'(0) gave NaN).
+    #[test]
+    fn a_zero_heading_output_has_finite_gradients() {
+        let device = Device::flex().autodiff();
+        let cfg = VistaConfig {
+            dropout: 0.0,
+            ..VistaConfig::tiny(32)
+        };
+        let m = cfg.init(&device);
+        let mut t = weights::collect(&m);
+        for k in ["action_head.fc2.weight", "action_head.fc2.bias"] {
+            t.get_mut(k).unwrap().data.fill(0.0);
+        }
+        let m = weights::load(cfg.init(&device), &t, true, "zeroed").unwrap();
+        let obs = Tensor::<5>::ones([1, 5, 3, 32, 32], &device);
+        let goal = Tensor::<4>::ones([1, 3, 32, 32], &device);
+        let hist = Tensor::<3>::ones([1, 4, 4], &device);
+        let out = m.forward(obs, goal, Some(hist), 1.0);
+        let g = out.action.sum().backward();
+        let grads = weights::collect_grads(&m, &g);
+        assert!(!grads.is_empty());
+        for (k, v) in &grads {
+            assert!(v.data.iter().all(|x| x.is_finite()), "{k} has non-finite gradients");
+        }
     }
 }

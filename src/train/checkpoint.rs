@@ -92,9 +92,31 @@ pub fn commit(
     ckpt: &Checkpoint,
     keep_last: usize,
 ) -> Result<PathBuf, CheckpointError> {
+    commit_until(run_dir, ckpt, keep_last, Stage::Done)
+}
+
+/// Where a commit stops: `Done` in production; the others simulate a crash (tests).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, PartialOrd, Ord)]
+enum Stage {
+    /// After the new folder is in place, before `latest` moves.
+    Renamed,
+    /// After `latest` (and `best`) moved, before the superseded folder is removed.
+    Pointed,
+    Done,
+}
+
+/// A re-commit of a step already on disk (a periodic save, then the epoch-end save of the same
+/// step) gets a fresh name, `step-<step>-r<n>`: the old folder stays intact until `latest`
+/// points at the new one, so a crash at any moment leaves `latest` naming a complete checkpoint.
+fn commit_until(
+    run_dir: &Path,
+    ckpt: &Checkpoint,
+    keep_last: usize,
+    stop: Stage,
+) -> Result<PathBuf, CheckpointError> {
     std::fs::create_dir_all(run_dir).map_err(io(run_dir))?;
-    let name = format!("step-{:06}", ckpt.state.step);
-    let tmp = run_dir.join(format!(".tmp-{name}-{}", std::process::id()));
+    let base = step_name(ckpt.state.step);
+    let tmp = run_dir.join(format!(".tmp-{base}-{}", std::process::id()));
     if tmp.exists() {
         std::fs::remove_dir_all(&tmp).map_err(io(&tmp))?;
     }
@@ -106,24 +128,57 @@ pub fn commit(
     let state = serde_json::to_vec_pretty(&ckpt.state).expect("state serializes");
     write_synced(&tmp.join(STATE_FILE), &state)?;
     fsync_dir(&tmp)?;
+    // Earlier commits of this step (any revision), superseded once `latest` moves.
+    let superseded: Vec<PathBuf> = list(run_dir)
+        .into_iter()
+        .filter(|p| file_name(p).is_some_and(|n| step_of(&n) == Some(ckpt.state.step)))
+        .collect();
+    let name = (0..)
+        .map(|r| match r {
+            0 => base.clone(),
+            r => format!("{base}-r{r}"),
+        })
+        .find(|n| !run_dir.join(n).exists())
+        .expect("a free name");
     let dst = run_dir.join(&name);
-    if dst.exists() {
-        // Re-committing the same step (e.g. a final save right after a periodic one).
-        std::fs::remove_dir_all(&dst).map_err(io(&dst))?;
-    }
     std::fs::rename(&tmp, &dst).map_err(io(&dst))?;
     fsync_dir(run_dir)?;
+    if stop == Stage::Renamed {
+        return Ok(dst);
+    }
     write_atomic(&run_dir.join("latest"), name.as_bytes()).map_err(io(run_dir))?;
+    let best = pointer(run_dir, "best");
+    if superseded.iter().any(|p| file_name(p) == best) {
+        write_atomic(&run_dir.join("best"), name.as_bytes()).map_err(io(run_dir))?;
+    }
+    if stop == Stage::Pointed {
+        return Ok(dst);
+    }
+    for old in &superseded {
+        std::fs::remove_dir_all(old).map_err(io(old))?;
+    }
     prune(run_dir, keep_last)?;
     Ok(dst)
 }
 
+fn step_name(step: u64) -> String {
+    format!("step-{step:06}")
+}
+
+fn file_name(p: &Path) -> Option<String> {
+    p.file_name().and_then(|n| n.to_str()).map(str::to_string)
+}
+
+/// The step of a checkpoint folder name: `step-000120` or a re-commit `step-000120-r1`.
+pub fn step_of(name: &str) -> Option<u64> {
+    let rest = name.strip_prefix("step-")?;
+    let digits = rest.split_once("-r").map_or(rest, |(d, _)| d);
+    digits.parse().ok()
+}
+
 /// Marks a committed checkpoint as the best one (kept by pruning).
 pub fn mark_best(run_dir: &Path, ckpt_dir: &Path) -> Result<(), CheckpointError> {
-    let name = ckpt_dir
-        .file_name()
-        .map(|n| n.to_string_lossy().into_owned())
-        .unwrap_or_default();
+    let name = file_name(ckpt_dir).unwrap_or_default();
     write_atomic(&run_dir.join("best"), name.as_bytes()).map_err(io(run_dir))
 }
 
@@ -145,10 +200,14 @@ pub fn list(run_dir: &Path) -> Vec<PathBuf> {
             p.is_dir()
                 && p.file_name()
                     .and_then(|n| n.to_str())
-                    .is_some_and(|n| n.starts_with("step-"))
+                    .is_some_and(|n| step_of(n).is_some())
         })
         .collect();
-    v.sort();
+    v.sort_by_key(|p| {
+        let n = file_name(p).unwrap_or_default();
+        let rev = n.split_once("-r").and_then(|(_, r)| r.parse::<u64>().ok());
+        (step_of(&n), rev.unwrap_or(0))
+    });
     v
 }
 
@@ -267,6 +326,42 @@ mod tests {
         // …and the next commit cleans it up.
         commit(r, &ckpt(6), 2).unwrap();
         assert!(!torn.exists());
+    }
+
+    /// A crash at any point of re-committing a step leaves `latest` on a complete checkpoint
+    /// (the old code removed the folder, then renamed: `latest` dangled in between).
+    #[test]
+    fn recommitting_a_step_is_atomic_at_every_crash_point() {
+        for stop in [Stage::Renamed, Stage::Pointed, Stage::Done] {
+            let run = tempfile::tempdir().unwrap();
+            let r = run.path();
+            let first = commit(r, &ckpt(4), 3).unwrap();
+            mark_best(r, &first).unwrap();
+            let mut again = ckpt(4);
+            again.state.epoch = 1;
+            commit_until(r, &again, 3, stop).unwrap();
+            let c = load(r).unwrap_or_else(|e| panic!("after a crash at {stop:?}: {e}"));
+            assert_eq!(c.state.step, 4);
+            let want_epoch = if stop == Stage::Renamed { 0 } else { 1 };
+            assert_eq!(c.state.epoch, want_epoch, "{stop:?}");
+            let best = pointer(r, "best").unwrap();
+            assert!(r.join(&best).join(STATE_FILE).is_file(), "{stop:?}: best {best}");
+            if stop == Stage::Done {
+                assert_eq!(list(r).len(), 1, "the superseded folder is removed");
+                assert_eq!(step_of(&best), Some(4));
+                // A later commit still sorts after the revision.
+                commit(r, &ckpt(5), 3).unwrap();
+                assert_eq!(latest(r).unwrap(), r.join("step-000005"));
+            }
+        }
+    }
+
+    #[test]
+    fn step_names_parse() {
+        assert_eq!(step_of("step-000120"), Some(120));
+        assert_eq!(step_of("step-000120-r2"), Some(120));
+        assert_eq!(step_of("latest"), None);
+        assert_eq!(step_of("step-x"), None);
     }
 
     #[test]

@@ -53,8 +53,12 @@ pub struct OptimSection {
     pub encoder_lr_mult: f64,
     /// Do not train the encoder at all.
     pub freeze_encoder: bool,
-    /// Global gradient-norm clipping (`clip_grad_norm_`); 0 disables it.
+    /// Global gradient-norm clipping (`clip_grad_norm_`, the paper's "max gradient norm 1.0");
+    /// 0 disables it.
     pub clip_grad_norm: f64,
+    /// Element-wise clamping of every gradient into ±value, as the authors' train.py does
+    /// (with `clip_grad_norm = 0` this reproduces them); applied before the norm clipping.
+    pub clip_grad_value: Option<f64>,
     pub adamw: AdamWConfig,
     pub schedule: ScheduleConfig,
 }
@@ -118,6 +122,7 @@ impl Default for OptimSection {
             encoder_lr_mult: 0.1,
             freeze_encoder: false,
             clip_grad_norm: 1.0,
+            clip_grad_value: None,
             adamw: AdamWConfig::default(),
             schedule: ScheduleConfig::default(),
         }
@@ -165,6 +170,9 @@ impl TrainConfig {
                 t.batch_size, t.micro_batch_size
             ));
         }
+        if self.optim.clip_grad_value.is_some_and(|v| !v.is_finite() || v <= 0.0) {
+            return Err("optim.clip_grad_value must be > 0 (or absent)".into());
+        }
         if self.model.context != self.data.sample.context
             || self.model.horizon != self.data.sample.horizon
         {
@@ -196,3 +204,77 @@ impl TrainConfig {
             .unwrap_or_else(|| self.data.root.join(crate::data::DEFAULT_CONFIG_NAME))
     }
 }
+
+/// One field that differs between two configs: its dotted name and both values (TOML-ish text).
+#[derive(Debug, Clone, PartialEq)]
+pub struct FieldDiff {
+    pub field: String,
+    pub left: String,
+    pub right: String,
+}
+
+impl std::fmt::Display for FieldDiff {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        write!(f, "{}: {} → {}", self.field, self.left, self.right)
+    }
+}
+
+/// Every leaf field whose value differs between `a` and `b` (both serialized through serde),
+/// by dotted name, in field order. `prefix` names the root (e.g. "model.encoder").
+pub fn diff_fields<T: Serialize>(a: &T, b: &T, prefix: &str) -> Vec<FieldDiff> {
+    fn walk(a: &serde_json::Value, b: &serde_json::Value, name: &str, out: &mut Vec<FieldDiff>) {
+        use serde_json::Value;
+        match (a, b) {
+            (Value::Object(x), Value::Object(y)) => {
+                let keys = x.keys().chain(y.keys());
+                let mut seen = std::collections::BTreeSet::new();
+                for k in keys {
+                    if !seen.insert(k) {
+                        continue;
+                    }
+                    let sub = if name.is_empty() {
+                        k.clone()
+                    } else {
+                        format!("{name}.{k}")
+                    };
+                    let null = Value::Null;
+                    walk(x.get(k).unwrap_or(&null), y.get(k).unwrap_or(&null), &sub, out);
+                }
+            }
+            _ if a != b => out.push(FieldDiff {
+                field: name.to_string(),
+                left: show(a),
+                right: show(b),
+            }),
+            _ => {}
+        }
+    }
+    fn show(v: &serde_json::Value) -> String {
+        match v {
+            serde_json::Value::Null => "(unset)".into(),
+            other => other.to_string(),
+        }
+    }
+    let (Ok(a), Ok(b)) = (serde_json::to_value(a), serde_json::to_value(b)) else {
+        return vec![];
+    };
+    let mut out = vec![];
+    walk(&a, &b, prefix, &mut out);
+    out
+}
+
+/// Fields a resumed run may change freely: where it runs, how much it logs and keeps, and when
+/// it stops. Everything else shapes the optimization and must match the checkpoint.
+pub const RESUME_FREE_FIELDS: &[&str] = &[
+    "backend",
+    "train.max_steps",
+    "train.log_every",
+    "train.out_dir",
+    "train.keep_last",
+    "train.checkpoint_every_steps",
+    "train.eval",
+    "train.eval_max_samples",
+    "data.loader.workers",
+    "data.loader.prefetch_batches",
+    "data.loader.cache_bytes",
+];

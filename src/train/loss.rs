@@ -57,6 +57,10 @@ fn cosine<const D: usize>(a: Tensor<D>, b: Tensor<D>) -> Tensor<D> {
     ((a / na) * (b / nb)).sum_dim(D - 1)
 }
 
+/// L_action is the authors' form: per sample the mean over all ℓ × A values (x/φ, y/φ, cos,
+/// sin), not the paper's mean over waypoints of ‖Δw‖²; the position term weighs ¼ of the
+/// paper's and a heading term of equal weight is added (decision documented in
+/// `configs/README.md`, `[loss]`).
 pub fn vista_loss(out: &VistaOutput, labels: &Labels, cfg: &LossConfig) -> LossOutput {
     let [b, l, a] = out.action.dims();
     let sq = (out.action.clone() - labels.action.clone()).square();

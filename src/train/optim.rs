@@ -136,11 +136,23 @@ pub fn global_norm(grads: &GradMap) -> f64 {
 /// `max_norm / (norm + 1e-6)`. Returns the norm before clipping.
 pub fn clip_global_norm(grads: &mut GradMap, max_norm: f64) -> f64 {
     let norm = global_norm(grads);
+    clip_to_norm(grads, norm, max_norm);
+    norm
+}
+
+/// The scaling step of [`clip_global_norm`] for an already computed `norm`.
+pub fn clip_to_norm(grads: &mut GradMap, norm: f64, max_norm: f64) {
     let coef = max_norm / (norm + 1e-6);
     if coef < 1.0 {
         scale(grads, coef);
     }
-    norm
+}
+
+/// The authors' clipping (`torch.clamp` in a gradient hook): every element into ±`max`.
+pub fn clip_value(grads: &mut GradMap, max: f64) {
+    for g in grads.values_mut() {
+        *g = g.clone().clamp(-max, max);
+    }
 }
 
 impl AdamW {

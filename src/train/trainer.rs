@@ -14,12 +14,15 @@ use burn::tensor::{Device, Tensor};
 use serde::{Deserialize, Serialize};
 
 use super::checkpoint::{self, Checkpoint, TrainState, META_TRAIN_CONFIG};
-use super::config::TrainConfig;
+use super::config::{diff_fields, FieldDiff, TrainConfig, RESUME_FREE_FIELDS};
 use super::loss::{vista_loss, Labels, LossOutput};
-use super::optim::{accumulate, clip_global_norm, grads_by_name, scale, AdamW, GradMap};
+use super::optim::{
+    accumulate, clip_to_norm, clip_value, global_norm, grads_by_name, scale, AdamW, GradMap,
+};
 use super::schedule::lr_at;
 use crate::data::loader::{Batch, Loader};
 use crate::model::dinov3::Dinov3;
+use crate::model::pretrained::{load_weights, read_config, WeightSource};
 use crate::model::vista::Vista;
 use crate::model::weights;
 use crate::rng::{mix64, SplitMix64};
@@ -84,10 +87,16 @@ pub struct EvalMetrics {
 #[derive(Debug, thiserror::Error)]
 pub enum TrainError {
     #[error(
-        "non-finite loss ({loss}) at step {step} (epoch {epoch}); stopped without saving — \
+        "non-finite {what} ({value}) at step {step} (epoch {epoch}); stopped without saving — \
          the last good checkpoint is kept"
     )]
-    NonFinite { step: u64, epoch: u64, loss: f64 },
+    NonFinite {
+        /// "loss" or "gradient norm".
+        what: &'static str,
+        step: u64,
+        epoch: u64,
+        value: f64,
+    },
     #[error(transparent)]
     Other(#[from] anyhow::Error),
 }
@@ -156,9 +165,116 @@ impl Trainer {
         config.model.init(&device.clone().autodiff())
     }
 
-    /// Continues from a checkpoint (a `step-*` folder or a run folder's `latest`).
+    /// The model of a fresh run whose encoder starts from `init_encoder` (a Hugging Face folder
+    /// or Hub id). The folder's `config.json` decides the encoder's shape and function, so the
+    /// run's `model.encoder` must describe it: with [`EncoderConfigPolicy::Adopt`] it is
+    /// replaced by the folder's (the changed fields are returned), with `Refuse` any difference
+    /// is an error listing every field. Checked here, before any training: the image size
+    /// against the folder's patch size, a strict load of its weights, and one forward pass.
+    pub fn init_model_from_encoder(
+        config: &mut TrainConfig,
+        source: &str,
+        policy: EncoderConfigPolicy,
+        device: &Device,
+    ) -> anyhow::Result<(Vista, Vec<FieldDiff>)> {
+        let src = WeightSource::parse(source);
+        let (folder, st_path) = read_config(&src)?;
+        let diffs = diff_fields(&config.model.encoder, &folder, "model.encoder");
+        if !diffs.is_empty() && policy == EncoderConfigPolicy::Refuse {
+            anyhow::bail!(
+                "the run's model.encoder differs from {source}'s config.json (drop \
+                 --refuse-encoder-mismatch to adopt the folder's):\n{}",
+                diffs
+                    .iter()
+                    .map(|d| format!("  {}: run {}, folder {}", d.field, d.left, d.right))
+                    .collect::<Vec<_>>()
+                    .join("\n")
+            );
+        }
+        config.model.encoder = folder;
+        config
+            .validate()
+            .map_err(|e| anyhow::anyhow!("with the encoder of {source}: {e}"))?;
+        let mut model = Self::init_model(config, device);
+        model.encoder = load_weights(model.encoder, &st_path)?;
+        smoke_forward(&model, config)
+            .map_err(|e| anyhow::anyhow!("with the encoder of {source}: {e}"))?;
+        Ok((model, diffs))
+    }
+
+    /// Continues from a checkpoint (a `step-*` folder or a run folder's `latest`), refusing a
+    /// config that differs from the checkpoint's in anything but [`RESUME_FREE_FIELDS`].
     pub fn resume(config: TrainConfig, from: &Path, device: Device) -> anyhow::Result<Self> {
+        Ok(Self::resume_with(config, from, device, false)?.0)
+    }
+
+    /// [`Self::resume`]; `allow_changes` accepts changed training fields (batch size, epochs,
+    /// seed, data, …), returned as notes. The model is always rebuilt from the checkpoint's own
+    /// config, and a config whose model differs is refused either way: only the checkpoint's
+    /// config rebuilds the module that produced its weights. The one exception is an encoder
+    /// adopted from `init_encoder` (the same source in both configs), which the checkpoint holds.
+    pub fn resume_with(
+        mut config: TrainConfig,
+        from: &Path,
+        device: Device,
+        allow_changes: bool,
+    ) -> anyhow::Result<(Self, Vec<String>)> {
         let ckpt = checkpoint::load(from)?;
+        let stored_text = ckpt.model_meta.get(META_TRAIN_CONFIG).ok_or_else(|| {
+            anyhow::anyhow!(
+                "{}: no `{META_TRAIN_CONFIG}` metadata (not a training checkpoint)",
+                from.display()
+            )
+        })?;
+        let stored: TrainConfig = toml::from_str(stored_text)
+            .map_err(|e| anyhow::anyhow!("{}: {META_TRAIN_CONFIG}: {e}", from.display()))?;
+        let mut notes = vec![];
+        let adopted = stored.init_encoder.is_some() && stored.init_encoder == config.init_encoder;
+        if adopted {
+            let enc = diff_fields(&stored.model.encoder, &config.model.encoder, "model.encoder");
+            if !enc.is_empty() {
+                notes.push(format!(
+                    "model.encoder as adopted from {} at the start of the run: {}",
+                    stored.init_encoder.as_deref().unwrap_or_default(),
+                    enc.iter()
+                        .map(|d| format!("{} = {}", d.field, d.left))
+                        .collect::<Vec<_>>()
+                        .join(", ")
+                ));
+                config.model.encoder = stored.model.encoder.clone();
+            }
+        }
+        let diffs: Vec<_> = diff_fields(&stored, &config, "")
+            .into_iter()
+            .filter(|d| !RESUME_FREE_FIELDS.contains(&d.field.as_str()))
+            .collect();
+        let (model, other): (Vec<_>, Vec<_>) =
+            diffs.into_iter().partition(|d| d.field.starts_with("model."));
+        let list = |v: &[FieldDiff]| {
+            v.iter()
+                .map(|d| format!("  {}: checkpoint {}, now {}", d.field, d.left, d.right))
+                .collect::<Vec<_>>()
+                .join("\n")
+        };
+        if !model.is_empty() {
+            anyhow::bail!(
+                "{}: the config's model differs from the checkpoint's, which alone rebuilds its \
+                 weights:\n{}",
+                from.display(),
+                list(&model)
+            );
+        }
+        if !other.is_empty() {
+            if !allow_changes {
+                anyhow::bail!(
+                    "{}: the config differs from the checkpoint's (pass --allow-config-change to \
+                     resume anyway):\n{}",
+                    from.display(),
+                    list(&other)
+                );
+            }
+            notes.extend(other.iter().map(|d| format!("changed on resume: {d}")));
+        }
         let model = weights::load(
             config.model.init(&device.clone().autodiff()),
             &ckpt.model,
@@ -170,7 +286,7 @@ impl Trainer {
             .load_state(ckpt.state.step, &ckpt.optimizer, &device.clone().autodiff())
             .map_err(anyhow::Error::msg)?;
         t.state = ckpt.state;
-        Ok(t)
+        Ok((t, notes))
     }
 
     pub fn run_dir(&self) -> &Path {
@@ -186,8 +302,51 @@ impl Trainer {
         (lr, enc)
     }
 
-    /// One micro-batch's forward and backward; returns its losses and gradients.
-    fn micro_step(&self, batch: &Batch, micro: usize) -> (LossOutput, GradMap) {
+    /// Clips the accumulated gradients (element-wise if configured, then by global norm over
+    /// the trained parameters only) and applies one AdamW step. A NaN or infinite norm stops the
+    /// run before the update: `coef < 1` is false for NaN, so it would otherwise be applied.
+    /// Returns (norm before clipping, lr, encoder lr).
+    pub fn apply_gradients(
+        &mut self,
+        mut grads: GradMap,
+        steps_per_epoch: u64,
+    ) -> Result<(f64, f64, f64), TrainError> {
+        let o = &self.config.optim;
+        let freeze = o.freeze_encoder;
+        if freeze {
+            grads.retain(|name, _| !name.starts_with("encoder."));
+        }
+        if let Some(v) = o.clip_grad_value {
+            clip_value(&mut grads, v);
+        }
+        let grad_norm = global_norm(&grads);
+        if !grad_norm.is_finite() {
+            return Err(TrainError::NonFinite {
+                what: "gradient norm",
+                step: self.state.step,
+                epoch: self.state.epoch,
+                value: grad_norm,
+            });
+        }
+        if o.clip_grad_norm > 0.0 {
+            clip_to_norm(&mut grads, grad_norm, o.clip_grad_norm);
+        }
+        let (lr, enc_lr) = self.lr_pair(self.state.step, steps_per_epoch);
+        let lr_for = move |name: &str| {
+            if name.starts_with("encoder.") {
+                (!freeze).then_some(enc_lr)
+            } else {
+                Some(lr)
+            }
+        };
+        self.model = self.optimizer.step(self.model.clone(), &grads, &lr_for);
+        self.state.step += 1;
+        Ok((grad_norm, lr, enc_lr))
+    }
+
+    /// One micro-batch's forward and backward; returns its losses and gradients. A frozen
+    /// encoder runs outside the autodiff graph, so no backward pass goes through it.
+    pub fn micro_step(&self, batch: &Batch, micro: usize) -> (LossOutput, GradMap) {
         let step = self.state.step;
         let seed = self.config.seed;
         // Dropout draws from Burn's device RNG: seed it per (step, micro-batch).
@@ -201,9 +360,14 @@ impl Trainer {
             .model
             .use_action_history
             .then(|| batch.history.clone());
-        let out = self
-            .model
-            .forward(batch.obs.clone(), batch.goal.clone(), history, scale);
+        let train_encoder = !self.config.optim.freeze_encoder;
+        let out = self.model.forward_with(
+            batch.obs.clone(),
+            batch.goal.clone(),
+            history,
+            scale,
+            train_encoder,
+        );
         let labels = Labels {
             action: batch.action.clone(),
             distance: batch.distance.clone(),
@@ -280,27 +444,14 @@ impl Trainer {
                 }
                 if !sums[0].is_finite() {
                     return Err(TrainError::NonFinite {
+                        what: "loss",
                         step: self.state.step,
                         epoch,
-                        loss: sums[0],
+                        value: sums[0],
                     });
                 }
-                let grad_norm = if self.config.optim.clip_grad_norm > 0.0 {
-                    clip_global_norm(&mut grads, self.config.optim.clip_grad_norm)
-                } else {
-                    super::optim::global_norm(&grads)
-                };
-                let (lr, enc_lr) = self.lr_pair(self.state.step, steps_per_epoch);
+                let (grad_norm, lr, enc_lr) = self.apply_gradients(grads, steps_per_epoch)?;
                 let freeze = self.config.optim.freeze_encoder;
-                let lr_for = move |name: &str| {
-                    if name.starts_with("encoder.") {
-                        (!freeze).then_some(enc_lr)
-                    } else {
-                        Some(lr)
-                    }
-                };
-                self.model = self.optimizer.step(self.model.clone(), &grads, &lr_for);
-                self.state.step += 1;
                 // Resume at the end of the last batch's span: it also covers samples the loader
                 // dropped (corrupt images), which a count of yielded samples would not.
                 self.state.epoch_cursor = micro.last().map_or(0, |b| b.span.end) as u64;
@@ -349,19 +500,25 @@ impl Trainer {
                         progress.eval(r);
                     }
                 }
+                // The best value goes into the state before it is saved, so a resumed run
+                // compares against it rather than against the one before.
+                let improved = self
+                    .state
+                    .val_loss
+                    .is_some_and(|v| self.state.best_val_loss.is_none_or(|b| v < b));
+                if improved {
+                    self.state.best_val_loss = self.state.val_loss;
+                }
                 let dir = self.save()?;
-                if let Some(v) = self.state.val_loss {
-                    if self.state.best_val_loss.is_none_or(|b| v < b) {
-                        self.state.best_val_loss = Some(v);
-                        checkpoint::mark_best(&self.run_dir, &dir).map_err(anyhow::Error::from)?;
-                    }
+                if improved {
+                    checkpoint::mark_best(&self.run_dir, &dir).map_err(anyhow::Error::from)?;
                 }
             }
         }
         // A final checkpoint when the run stopped mid-epoch (max_steps).
-        if checkpoint::latest(&self.run_dir)
-            .is_none_or(|p| !p.ends_with(format!("step-{:06}", self.state.step)))
-        {
+        let latest_step = checkpoint::latest(&self.run_dir)
+            .and_then(|p| p.file_name().and_then(|n| n.to_str()).and_then(checkpoint::step_of));
+        if latest_step != Some(self.state.step) {
             self.save()?;
         }
         progress.finish();
@@ -421,6 +578,36 @@ impl Trainer {
         weights::write_atomic(&p, out.as_bytes())?;
         Ok(())
     }
+}
+
+/// What `--init-encoder` does when the folder's `config.json` differs from `model.encoder`.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum EncoderConfigPolicy {
+    /// Take the folder's config (the default: the weights define the encoder).
+    Adopt,
+    /// Stop with the list of differing fields.
+    Refuse,
+}
+
+/// One eval-mode forward pass on a zero batch of the configured shape, so a model that cannot
+/// run fails at start-up rather than at the first batch.
+pub fn smoke_forward(model: &Vista, config: &TrainConfig) -> anyhow::Result<()> {
+    let m = model.valid();
+    let device = m.decoder.temporal_embedding.weight.val().device();
+    let c = &config.model;
+    let [h, w] = c.image_size;
+    let obs = Tensor::<5>::zeros([1, c.context, 3, h, w], &device);
+    let goal = Tensor::<4>::zeros([1, 3, h, w], &device);
+    let history = c
+        .use_action_history
+        .then(|| Tensor::<3>::zeros([1, c.context - 1, 4], &device));
+    let out = m.forward(obs, goal, history, 1.0);
+    let rows = out.to_rows().map_err(anyhow::Error::msg)?;
+    let finite = rows
+        .iter()
+        .all(|(d, w)| d.is_finite() && w.iter().flatten().all(|v| v.is_finite()));
+    anyhow::ensure!(finite, "a forward pass on a zero batch gives non-finite outputs");
+    Ok(())
 }
 
 /// The tensor without its autodiff wrapper (batches may come on the training device).

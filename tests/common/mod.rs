@@ -1,6 +1,8 @@
 //! Helpers shared by the integration tests.
 #![allow(dead_code)]
 
+pub mod mem_source;
+
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
 
