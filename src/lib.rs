@@ -1,7 +1,8 @@
 //! vista-rs: VISTA (scale-aware visual navigation via action history conditioning) on Burn.
 //!
 //! Data flows one way: files → samples → batches → model → loss → optimizer → checkpoint, and
-//! checkpoint → model → navigation. `rng`, `preprocess` and `geometry` are shared leaves.
+//! checkpoint → model → navigation. `rng`, `preprocess`, `geometry` and `plot` (the one PNG
+//! drawing module: canvas, font, axes, legends) are shared leaves.
 
 pub mod backend;
 pub mod data;
@@ -9,6 +10,7 @@ pub mod eval;
 pub mod geometry;
 pub mod model;
 pub mod nav;
+pub mod plot;
 pub mod preprocess;
 pub mod rng;
 pub mod train;
