@@ -129,7 +129,11 @@ fn scale(args: ScaleArgs) -> Result<()> {
             .example
             .as_ref()
             .context("no example sample to plot")?;
-        plot::write_figure(ex, p)?;
+        let title = format!(
+            "{} on {} ({} split): paths per spacing",
+            args.label, report.dataset, report.split
+        );
+        plot::write_figure(ex, &title, p)?;
     }
     Ok(())
 }
