@@ -259,10 +259,12 @@ fn command_line() {
     assert_eq!(v["waypoints"][4][1].as_f64().unwrap().round(), 3.0);
     let keys: Vec<&String> = v.as_object().unwrap().keys().collect();
     assert_eq!(keys.len(), 18);
-    // The strip: 5 observations + goal + plot, 192 px high; frame 7 (7 mod 3 = 1) is green.
+    // The strip: 5 observations + goal + plot; the newest observation, frame 7 (7 mod 3 = 1),
+    // is green.
     let img = image::open(&png).unwrap().to_rgb8();
-    assert_eq!(img.height(), 192);
-    let px = img.get_pixel(4 * 98 + 48, 96);
+    let (x, y) = vista::data::strip::tile_origin(4);
+    let half = vista::data::strip::TILE / 2;
+    let px = img.get_pixel(x + half, y + half);
     assert!(px[1] > 200 && px[0] < 60 && px[2] < 60, "{px:?}");
     // Text output and the out-of-range note.
     let out = cli(&[

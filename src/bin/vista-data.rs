@@ -9,7 +9,6 @@ use std::process::ExitCode;
 
 use anyhow::{Context, Result};
 use clap::{Parser, Subcommand};
-use image::{imageops, Rgb, RgbImage};
 
 use vista::data::check::{self, CheckOptions};
 use vista::data::config::{DataConfig, SampleConfig};
@@ -244,7 +243,7 @@ fn run(cli: Cli) -> Result<ExitCode> {
                 write!(std::io::stdout().lock(), "{}", describe(&s))?;
             }
             if let Some(path) = png {
-                strip(&s)?
+                vista::data::strip::sample_strip(&s)?
                     .save(&path)
                     .with_context(|| path.display().to_string())?;
                 eprintln!("wrote {}", path.display());
@@ -303,84 +302,4 @@ fn describe(s: &Sample) -> String {
         s.goal_position[0], s.goal_position[1], s.distance, s.action_mask
     );
     out
-}
-
-const TILE: u32 = 96;
-const GAP: u32 = 8;
-
-/// Observation frames (oldest first), the goal framed in green, and a top-down plot of the
-/// normalized history (blue) and waypoints (red) around the robot at t (white, facing up).
-fn strip(s: &Sample) -> Result<RgbImage> {
-    let load = |p: &Path| -> Result<RgbImage> {
-        let img = image::open(p).with_context(|| p.display().to_string())?;
-        Ok(imageops::resize(
-            &img.to_rgb8(),
-            TILE,
-            TILE,
-            imageops::FilterType::Triangle,
-        ))
-    };
-    let n = s.obs_images.len() as u32;
-    let width = n * (TILE + 2) + GAP + (TILE + 4) + GAP + TILE * 2;
-    let mut canvas = RgbImage::from_pixel(width, TILE * 2, Rgb([32, 32, 32]));
-    let y0 = TILE / 2;
-    for (i, p) in s.obs_images.iter().enumerate() {
-        imageops::overlay(
-            &mut canvas,
-            &load(p)?,
-            (i as u32 * (TILE + 2)) as i64,
-            y0 as i64,
-        );
-    }
-    let gx = n * (TILE + 2) + GAP;
-    for y in y0 - 2..y0 + TILE + 2 {
-        for x in gx..gx + TILE + 4 {
-            canvas.put_pixel(x, y, Rgb([0, 200, 0]));
-        }
-    }
-    imageops::overlay(&mut canvas, &load(&s.goal_image)?, gx as i64 + 2, y0 as i64);
-    // Plot: robot at the centre, forward (x) up, left (y) to the left.
-    let px = gx + TILE + 4 + GAP;
-    let size = TILE * 2;
-    let mut pts: Vec<[f32; 2]> = Vec::new();
-    // Observation poses in the robot frame at t, composed backwards from the history steps:
-    // pose(j) = pose(j+1) ∘ step_j⁻¹, with step_j = (d in frame j, θ_j).
-    let mut hist = Vec::new();
-    let (mut a, mut alpha) = ([0.0f32, 0.0], 0.0f32);
-    for h in s.history.iter().rev() {
-        let th = h[3].atan2(h[2]);
-        alpha -= th;
-        let (sn, cs) = alpha.sin_cos();
-        a = [
-            a[0] - (cs * h[0] - sn * h[1]),
-            a[1] - (sn * h[0] + cs * h[1]),
-        ];
-        hist.push(a);
-    }
-    pts.extend(&hist);
-    pts.extend(s.waypoints.iter().map(|w| [w[0], w[1]]));
-    let extent = pts
-        .iter()
-        .fold(1.0f32, |m, p| m.max(p[0].abs()).max(p[1].abs()));
-    let scale = (size as f32 / 2.0 - 6.0) / extent;
-    let mut dot = |p: [f32; 2], c: Rgb<u8>| {
-        let cx = px as f32 + size as f32 / 2.0 - p[1] * scale;
-        let cy = size as f32 / 2.0 - p[0] * scale;
-        for dy in -2i32..=2 {
-            for dx in -2i32..=2 {
-                let (x, y) = (cx as i32 + dx, cy as i32 + dy);
-                if x >= px as i32 && x < (px + size) as i32 && y >= 0 && y < size as i32 {
-                    canvas.put_pixel(x as u32, y as u32, c);
-                }
-            }
-        }
-    };
-    for p in hist {
-        dot(p, Rgb([80, 140, 255]));
-    }
-    for w in &s.waypoints {
-        dot([w[0], w[1]], Rgb([255, 60, 60]));
-    }
-    dot([0.0, 0.0], Rgb([255, 255, 255]));
-    Ok(canvas)
 }

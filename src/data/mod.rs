@@ -4,7 +4,7 @@
 //! - [`trajectory`]: one trajectory folder (poses + numbered images) and its defects;
 //! - [`config`]: the data config (`[datasets.<name>]`) and the sample rules ([`SampleConfig`]);
 //! - [`sample`]: labels, step size φ, and the seeded sample index the loader iterates;
-//! - [`split`], [`check`], [`stats`]: the `vista-data` subcommands' library side;
+//! - [`split`], [`check`], [`stats`], [`strip`]: the `vista-data` subcommands' library side;
 //! - [`synth`]: a procedural world written in this same on-disk format (demo and tests).
 //!
 //! Plain data only: nothing here knows about tensors, the model or the trainer.
@@ -18,6 +18,7 @@ pub mod pickle;
 pub mod sample;
 pub mod split;
 pub mod stats;
+pub mod strip;
 pub mod synth;
 pub mod trajectory;
 
