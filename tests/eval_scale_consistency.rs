@@ -12,7 +12,8 @@ use vista::data::synth::{self, Preset, SynthArgs};
 use vista::data::{DataConfig, SampleConfig};
 use vista::eval::prepare;
 use vista::eval::scale_consistency::{
-    abs_curvature, curved_fraction, evaluate_with, valid_times, Row, RowPrediction, ScaleConfig,
+    abs_curvature, curved_fraction, evaluate_with, table, valid_times, Row, RowPrediction,
+    ScaleConfig,
 };
 use vista::model::vista::VistaConfig;
 use vista::model::weights::{write_safetensors, Precision};
@@ -32,8 +33,12 @@ fn world(dir: &Path) -> PathBuf {
 }
 
 fn prepared(root: &Path, cfg: &ScaleConfig) -> vista::eval::Prepared {
+    prepared_with(root, cfg, &SampleConfig::default())
+}
+
+fn prepared_with(root: &Path, cfg: &ScaleConfig, sample: &SampleConfig) -> vista::eval::Prepared {
     let data = DataConfig::from_file(&root.join("data_config.toml")).unwrap();
-    prepare(root, &data, DATASET, &SampleConfig::default(), 5, 5, cfg).expect("prepare")
+    prepare(root, &data, DATASET, sample, 5, 5, cfg).expect("prepare")
 }
 
 /// Answers every row with the metric path `path(spacing)` normalized by the row's own φ, and
@@ -146,7 +151,8 @@ fn a_consistent_predictor_has_zero_error_and_zero_loss() {
         assert!(c.mean_m < 1e-6 && c.max_m < 1e-6, "{c:?}");
     }
     assert!(report.losses.distance < 1e-10, "{:?}", report.losses);
-    assert!(report.losses.action < 1e-10, "{:?}", report.losses);
+    assert!(report.losses.action.unwrap() < 1e-10, "{:?}", report.losses);
+    assert_eq!(report.losses.action_samples, n);
     let ex = report.example.expect("example");
     assert_eq!(ex.spacings.len(), 3);
     assert_eq!(ex.goal_frame, ex.time + 20);
@@ -190,6 +196,69 @@ fn a_known_offset_is_reported_as_that_offset() {
     assert!((c1.max_m - 0.04).abs() < 1e-6);
     let c2 = &report.cross_track[1];
     assert!(c2.mean_m < 1e-6 && c2.worst_m < 1e-6, "{c2:?}");
+}
+
+#[test]
+fn an_all_masked_action_loss_is_not_available_rather_than_zero() {
+    let dir = tempfile::tempdir().unwrap();
+    let root = world(dir.path());
+    let cfg = ScaleConfig::default();
+    // Goals 20 frames ahead are more than max_action_goal = 1 step of any spacing away: every
+    // action label is masked, as training would mask them.
+    let sample = SampleConfig {
+        max_action_goal: 1,
+        ..SampleConfig::default()
+    };
+    let p = prepared_with(&root, &cfg, &sample);
+    // Waypoints far off the labels: an unmasked action loss would be large.
+    let predict = oracle(|_: &Row| (1..=5).map(|i| [0.0, 0.5 * i as f64]).collect());
+    let report = evaluate_with(
+        &p.index,
+        DATASET,
+        &p.spacings,
+        p.refused.clone(),
+        p.subset.clone(),
+        &cfg,
+        2,
+        predict,
+        |_, _| {},
+    )
+    .unwrap();
+    assert_eq!(report.losses.action, None, "{:?}", report.losses);
+    assert_eq!(report.losses.action_samples, 0);
+    let text = table(&report, "VISTA");
+    let row = text.lines().find(|l| l.starts_with("VISTA")).expect(&text);
+    let cells: Vec<&str> = row.split_whitespace().collect();
+    // Method, Dist., then the action cell.
+    assert_eq!(cells[2..5], ["n/a", "(all", "masked)"], "{text}");
+    assert!(
+        text.contains(&format!("over the 0 of {} samples", report.samples)),
+        "{text}"
+    );
+    // JSON (what --json writes): null and the count, never 0.
+    let v = serde_json::to_value(&report).unwrap();
+    assert!(v["losses"]["action"].is_null(), "{}", v["losses"]);
+    assert_eq!(v["losses"]["action_samples"], 0);
+
+    // With the default rules the same predictions are unmasked and do cost something.
+    let p = prepared(&root, &cfg);
+    let predict = oracle(|_: &Row| (1..=5).map(|i| [0.0, 0.5 * i as f64]).collect());
+    let report = evaluate_with(
+        &p.index,
+        DATASET,
+        &p.spacings,
+        p.refused.clone(),
+        p.subset.clone(),
+        &cfg,
+        2,
+        predict,
+        |_, _| {},
+    )
+    .unwrap();
+    assert!(report.losses.action.unwrap() > 0.1, "{:?}", report.losses);
+    assert_eq!(report.losses.action_samples, report.samples);
+    let text = table(&report, "VISTA");
+    assert!(!text.contains("n/a"), "{text}");
 }
 
 fn tiny_model_config() -> VistaConfig {

@@ -33,7 +33,8 @@
 //! 5. **Prediction losses at the reference spacing**, as training computes them: distance MSE
 //!    (normalized distance to the 20-frames-ahead goal) and the authors' action loss, mean
 //!    squared error over ℓ × 4 divided by (mask mean + 0.01) (every sample here has an action
-//!    target unless the goal is beyond `max_action_goal` steps of s_ref).
+//!    target unless the goal is beyond `max_action_goal` steps of s_ref; with none, the action
+//!    loss is reported as not available rather than as 0).
 
 use std::collections::HashMap;
 
@@ -340,7 +341,21 @@ pub struct PairResult {
 pub struct Losses {
     pub spacing: usize,
     pub distance: f64,
-    pub action: f64,
+    /// None (JSON null) when every sample's action label is masked: the authors' reduction
+    /// would give 0, which reads as a perfect prediction.
+    pub action: Option<f64>,
+    /// Samples whose action label entered `action` (goal within `max_action_goal` steps).
+    pub action_samples: usize,
+}
+
+impl Losses {
+    /// The action loss as a table cell: "n/a (all masked)" when no sample had an action label.
+    pub fn action_cell(&self) -> String {
+        match self.action {
+            Some(a) => format!("{a:.3}"),
+            None => "n/a (all masked)".into(),
+        }
+    }
 }
 
 /// One spacing's metric trajectory of the plotted sample.
@@ -645,7 +660,7 @@ pub fn evaluate_with(
     }
 
     let mut per_sample = Vec::with_capacity(total);
-    let (mut dist_sq, mut act_sq, mut mask_sum) = (0.0, 0.0, 0.0);
+    let (mut dist_sq, mut act_sq, mut unmasked) = (0.0, 0.0, 0usize);
     let mut example = None;
     for (chunk_no, chunk) in subset.points.chunks(cfg.batch).enumerate() {
         let mut rows = Vec::with_capacity(chunk.len() * ns);
@@ -683,7 +698,7 @@ pub fn evaluate_with(
                     }
                 }
                 act_sq += sq / (row.waypoints.len() * ad) as f64;
-                mask_sum += 1.0;
+                unmasked += 1;
             }
 
             if chunk_no * cfg.batch + pi == plot_index {
@@ -739,8 +754,9 @@ pub fn evaluate_with(
                 .fold(0.0, f64::max),
         })
         .collect();
-    // The authors' action reduction: mean(per-sample · mask) / (mean(mask) + 0.01).
-    let action = (act_sq / n) / (mask_sum / n + 0.01);
+    // The authors' action reduction: mean(per-sample · mask) / (mean(mask) + 0.01); undefined
+    // (not 0) without a single unmasked sample.
+    let action = (unmasked > 0).then(|| (act_sq / n) / (unmasked as f64 / n + 0.01));
     Ok(Report {
         dataset: dataset.to_owned(),
         split: "test".into(),
@@ -753,6 +769,7 @@ pub fn evaluate_with(
             spacing: cfg.reference,
             distance: dist_sq / n,
             action,
+            action_samples: unmasked,
         },
         cross_track,
         example,
@@ -763,12 +780,11 @@ pub fn evaluate_with(
 /// The report as the row of Table 1: prediction losses at the reference spacing, then avg and
 /// worst cross-track error (metres) per compared spacing.
 pub fn table(report: &Report, label: &str) -> String {
-    let mut head1 = format!("{:<14} {:>9} {:>7}", "", "Dist.", "Act.");
-    let mut head2 = format!("{:<14} {:>9} {:>7}", "Method", "", "");
-    let mut row = format!(
-        "{:<14} {:>9.3} {:>7.3}",
-        label, report.losses.distance, report.losses.action
-    );
+    let act = report.losses.action_cell();
+    let aw = act.len().max(7);
+    let mut head1 = format!("{:<14} {:>9} {:>aw$}", "", "Dist.", "Act.");
+    let mut head2 = format!("{:<14} {:>9} {:>aw$}", "Method", "", "");
+    let mut row = format!("{:<14} {:>9.3} {act:>aw$}", label, report.losses.distance);
     for p in &report.cross_track {
         let name = format!("s {} ({}→{})", p.pair.spacing, p.pair.from, p.pair.to);
         head1.push_str(&format!("   {name:^15}"));
@@ -779,7 +795,8 @@ pub fn table(report: &Report, label: &str) -> String {
     format!(
         "scale consistency on {} ({} split): {} samples of {} curved ({} candidate frames, {} \
          trajectories; |κ| > {:.3} 1/m), goal {} frames ahead, reference spacing {}\n\
-         losses at spacing {}; cross-track error in metres, shorter → longer trajectory\n{}\n{}\n{}\n",
+         losses at spacing {} (action loss over the {} of {} samples with an action label); \
+         cross-track error in metres, shorter → longer trajectory\n{}\n{}\n{}\n",
         report.dataset,
         report.split,
         report.samples,
@@ -790,6 +807,8 @@ pub fn table(report: &Report, label: &str) -> String {
         report.config.goal_frames,
         report.config.reference,
         report.losses.spacing,
+        report.losses.action_samples,
+        report.samples,
         head1,
         head2,
         row
