@@ -5,6 +5,7 @@
 
 mod common;
 
+use burn::module::Module;
 use burn::tensor::Device;
 use common::mem_source::MemSource;
 use vista::model::vista::{Vista, VistaConfig};

@@ -155,10 +155,20 @@ fn commit_until(
         return Ok(dst);
     }
     for old in &superseded {
-        std::fs::remove_dir_all(old).map_err(io(old))?;
+        retire(run_dir, old)?;
     }
     prune(run_dir, keep_last)?;
     Ok(dst)
+}
+
+/// Removes a committed folder without ever exposing it half-deleted under its `step-*` name:
+/// it is first renamed (atomically) to a `.tmp-` name, which listing ignores and the next
+/// commit cleans up if a crash interrupts the removal.
+fn retire(run_dir: &Path, dir: &Path) -> Result<(), CheckpointError> {
+    let name = file_name(dir).unwrap_or_default();
+    let gone = run_dir.join(format!(".tmp-retired-{name}-{}", std::process::id()));
+    std::fs::rename(dir, &gone).map_err(io(dir))?;
+    std::fs::remove_dir_all(&gone).map_err(io(&gone))
 }
 
 fn step_name(step: u64) -> String {
@@ -220,7 +230,7 @@ fn prune(run_dir: &Path, keep_last: usize) -> Result<(), CheckpointError> {
         let name = dir.file_name().and_then(|n| n.to_str()).map(str::to_string);
         let keep = i + keep_last.max(1) >= n || name == best || name == latest;
         if !keep {
-            std::fs::remove_dir_all(dir).map_err(io(dir))?;
+            retire(run_dir, dir)?;
         }
     }
     // Interrupted writes of earlier processes.
