@@ -38,10 +38,24 @@ fn every_bad_folder_gets_its_named_error() {
         CheckOptions::default(),
     );
     let good = report.iter().find(|d| d.dataset == "good").unwrap();
-    assert!(good.is_clean(), "{:?} {:?}", good.bad, good.errors);
+    assert!(
+        good.errors.is_empty() && good.backward.is_empty(),
+        "{good:?}"
+    );
     assert_eq!(
         (good.trajectories, good.ok, good.frames_ok),
-        (4, 4, 24 + 24 + 20 + 12)
+        (4, 3, 24 + 24 + 20)
+    );
+    // stopped gives no sample on two counts: 12 frames where s_max = 2 needs 19, and standing
+    // still (mean step 0 < min_mean_step).
+    assert_eq!(good.bad.len(), 1);
+    let stopped = &good.bad[0];
+    assert_eq!(stopped.name, "stopped");
+    let kinds: Vec<ProblemKind> = stopped.problems.iter().map(|p| p.kind).collect();
+    assert_eq!(kinds, [ProblemKind::TooShort, ProblemKind::Stationary]);
+    assert!(
+        stopped.problems[1].detail.contains("min_mean_step = 0.02"),
+        "{stopped:?}"
     );
 
     let bad = report.iter().find(|d| d.dataset == "bad").unwrap();
@@ -72,7 +86,7 @@ fn every_bad_folder_gets_its_named_error() {
         (
             "too_short",
             ProblemKind::TooShort,
-            "6 frames, one sample needs 10",
+            "6 frames, one sample needs 19",
         ),
         ("corrupt_pickle", ProblemKind::CorruptPickle, "truncated"),
         ("missing_pickle", ProblemKind::MissingPickle, "cannot read"),
@@ -128,13 +142,17 @@ fn every_bad_folder_gets_its_named_error() {
 fn build_skips_or_refuses_bad_trajectories() {
     let cfg = SampleConfig::default();
     let (index, skipped) = SampleIndex::build(&root(), &config(), &cfg, Split::All).unwrap();
-    // The good anchors (see data_samples.rs: 44) plus unreadable_image's 3 (t = 4…6 of 12):
-    // building opens no image — a corrupt JPEG is found by `check` or when the loader reads it.
-    // The other 11 bad folders that have a traj_data.pkl are skipped (missing_pickle is not a
-    // trajectory folder under the GNM split rule).
-    assert_eq!(index.len(), 44 + 3);
+    // The good anchors (see data_samples.rs: 14). Building opens no image — a corrupt JPEG is
+    // found by `check` or when the loader reads it — but unreadable_image's 12 frames are too
+    // short for s_max = 2, like good/stopped. The other 11 bad folders that have a traj_data.pkl
+    // are skipped too (missing_pickle is not a trajectory folder under the GNM split rule).
+    assert_eq!(index.len(), 14);
+    assert!(skipped
+        .iter()
+        .any(|p| p.path.ends_with("good/stopped") && p.kind == ProblemKind::TooShort));
     let names: std::collections::BTreeSet<String> = skipped
         .iter()
+        .filter(|p| p.path.starts_with(root().join("bad")))
         .map(|p| {
             let rel = p.path.strip_prefix(root().join("bad")).unwrap();
             rel.components()
@@ -145,8 +163,9 @@ fn build_skips_or_refuses_bad_trajectories() {
                 .into_owned()
         })
         .collect();
-    assert_eq!(names.len(), 11, "{names:?}");
+    assert_eq!(names.len(), 12, "{names:?}");
     assert!(names.contains("too_short") && !names.contains("missing_pickle"));
+    assert!(names.contains("unreadable_image"));
 
     let strict = SampleConfig {
         bad_trajectory: BadTrajectoryPolicy::Fail,
@@ -171,14 +190,21 @@ fn build_skips_or_refuses_bad_trajectories() {
 fn stats_by_hand() {
     let mut cfg = config();
     cfg.datasets.retain(|n, _| n == "good");
-    let s = stats::collect(&root(), &cfg).unwrap();
+    let (s, notes) = stats::collect(&root(), &cfg, &SampleConfig::default()).unwrap();
+    assert!(notes.is_empty(), "{notes:?}");
     let g = &s[0];
-    assert_eq!((g.trajectories, g.frames, g.skipped), (4, 80, 0));
-    assert!((g.hours - 80.0 / 4.0 / 3600.0).abs() < 1e-12);
-    // Spacing 1, pooled: slow 23 × 0.1 + fast 23 × 0.3 + turn 19 × 0.2 + stopped 11 × 0
-    // = 13.0 over 76 pairs. Spacing 2: 22 × 0.2 + 22 × 0.6 + (17 × 0.4 + √0.08) + 0 over 72.
-    let s1 = 13.0 / 76.0;
-    let s2 = (4.4 + 13.2 + 6.8 + 0.08f64.sqrt()) / 72.0;
+    // stopped stands still: left out of every figure (the authors' step statistics skip
+    // trajectories under 0.02 m per frame) and counted.
+    assert_eq!(
+        (g.trajectories, g.frames, g.skipped, g.stationary),
+        (3, 68, 0, 1)
+    );
+    assert_eq!((g.backward_trajectories, g.backward_steps), (0, 0));
+    assert!((g.hours - 68.0 / 4.0 / 3600.0).abs() < 1e-12);
+    // Spacing 1, pooled: slow 23 × 0.1 + fast 23 × 0.3 + turn 19 × 0.2 = 13.0 over 65 pairs.
+    // Spacing 2: 22 × 0.2 + 22 × 0.6 + (17 × 0.4 + √0.08) over 62.
+    let s1 = 13.0 / 65.0;
+    let s2 = (4.4 + 13.2 + 6.8 + 0.08f64.sqrt()) / 62.0;
     assert_eq!(g.spacings.len(), 2);
     assert!((g.spacings[0].mean_step_m.unwrap() - s1).abs() < 1e-6);
     assert!((g.spacings[1].mean_step_m.unwrap() - s2).abs() < 1e-6);
@@ -188,6 +214,10 @@ fn stats_by_hand() {
     let table = stats::table(&s);
     assert!(
         table.contains("good") && table.contains("2@2.000"),
+        "{table}"
+    );
+    assert!(
+        table.contains("1 near-stationary trajectories left out"),
         "{table}"
     );
 }
@@ -225,9 +255,10 @@ fn command_line() {
     let text = String::from_utf8_lossy(&out.stdout);
     assert!(text.contains("BAD bad/nan_pose: non_finite_pose"), "{text}");
     assert!(
-        text.contains("good: 4 trajectories, 4 ok (80 frames), 0 bad"),
+        text.contains("good: 4 trajectories, 3 ok (68 frames), 1 bad"),
         "{text}"
     );
+    assert!(text.contains("BAD good/stopped: stationary"), "{text}");
 
     // sample --json: stable, parseable, the hand-computed turn.
     let tmp = tempfile::tempdir().unwrap();
@@ -315,7 +346,89 @@ fn the_shipped_gnm_config_parses() {
     );
     assert_eq!(c.datasets["go_stanford"].spacings(), vec![1, 2]);
     assert_eq!(c.datasets["sacson"].spacings(), vec![1, 2, 3, 4, 5, 6]);
-    assert_eq!(c.datasets["recon"].end_slack, 3);
-    assert_eq!(c.datasets["sacson"].end_slack, 3);
     assert_eq!(c.datasets["tartan_drive"].metric_waypoint_spacing, 0.72);
+    // end_slack is 0.75 s (ViNT's 3 frames at 4 Hz) where trajectories end in collisions —
+    // tartan_drive included, as in ViNT's config — in frames of each processed rate.
+    let slack: Vec<usize> = c.datasets.values().map(|d| d.end_slack).collect();
+    assert_eq!(slack, [0, 3, 9, 0, 3]);
+    assert_eq!(c.datasets["sacson"].end_slack_frames(), 9);
+}
+
+/// The fixture root with a data config of `good` plus two datasets whose folders are absent.
+fn config_with_absent(tmp: &Path, absent: &[&str], keep_good: bool) -> PathBuf {
+    let mut text = String::new();
+    let mut names: Vec<&str> = absent.to_vec();
+    if keep_good {
+        names.push("good");
+    }
+    for n in names {
+        text += &format!(
+            "[datasets.{n}]\ndata_folder = \"{n}\"\nsplit_folder = \"data_splits/{n}\"\n\
+             processed_rate_hz = 4.0\nmin_rate_hz = 2.0\nmetric_waypoint_spacing = 0.25\n"
+        );
+    }
+    let path = tmp.join("cfg.toml");
+    std::fs::write(&path, text).unwrap();
+    path
+}
+
+#[test]
+fn absent_dataset_folders_are_noted_and_the_rest_proceeds() {
+    let tmp = tempfile::tempdir().unwrap();
+    let path = config_with_absent(tmp.path(), &["recon", "scand"], true);
+    let data = DataConfig::from_file(&path).unwrap();
+    let cfg = SampleConfig::default();
+    // The index: good's 14 anchors, one missing_dataset note per absent dataset.
+    let (index, notes) = SampleIndex::build(&root(), &data, &cfg, Split::All).unwrap();
+    assert_eq!(index.len(), 14);
+    let missing: Vec<&vista::data::Problem> = notes
+        .iter()
+        .filter(|p| p.kind == ProblemKind::MissingDataset)
+        .collect();
+    assert_eq!(missing.len(), 2, "{notes:?}");
+    assert!(missing[0].path.ends_with("recon") && missing[0].detail.contains("'recon'"));
+    assert!(missing[1].to_string().contains("missing_dataset"));
+    // Even bad_trajectory = "fail" proceeds: an absent dataset is not a bad trajectory.
+    let strict = SampleConfig {
+        bad_trajectory: BadTrajectoryPolicy::Fail,
+        ..cfg.clone()
+    };
+    assert!(SampleIndex::build(&root(), &data, &strict, Split::All).is_ok());
+    let (s, notes) = stats::collect(&root(), &data, &cfg).unwrap();
+    assert_eq!((s.len(), notes.len()), (1, 2));
+    assert_eq!(s[0].dataset, "good");
+
+    // The command line: one note per absent dataset on stderr, the table for the rest.
+    let p = path.to_str().unwrap();
+    let out = cli(&["--config", p, "stats", root().to_str().unwrap()]);
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert_eq!(err.matches("note: ").count(), 2, "{err}");
+    assert!(err.contains("dataset 'scand' has no data folder"), "{err}");
+    assert!(String::from_utf8_lossy(&out.stdout).contains("good"));
+
+    // None present: an error naming the options that select datasets.
+    let none = config_with_absent(tmp.path(), &["recon", "scand"], false);
+    let data = DataConfig::from_file(&none).unwrap();
+    let e = format!(
+        "{:#}",
+        SampleIndex::build(&root(), &data, &cfg, Split::All).unwrap_err()
+    );
+    assert!(
+        e.contains("none of the 2 datasets") && e.contains("--config") && e.contains("data.config"),
+        "{e}"
+    );
+    assert!(stats::collect(&root(), &data, &cfg).is_err());
+    let out = cli(&[
+        "--config",
+        none.to_str().unwrap(),
+        "stats",
+        root().to_str().unwrap(),
+    ]);
+    assert_eq!(out.status.code(), Some(2));
+    assert!(String::from_utf8_lossy(&out.stderr).contains("[datasets.<name>]"));
 }

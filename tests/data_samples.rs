@@ -5,9 +5,9 @@
 use std::f64::consts::FRAC_PI_2;
 use std::path::{Path, PathBuf};
 
-use vista::data::config::{DataConfig, SampleConfig, StepSizeMode};
+use vista::data::config::{DataConfig, DatasetConfig, SampleConfig, StepSizeMode};
 use vista::data::sample::{Sample, SampleIndex};
-use vista::data::{Split, Trajectory};
+use vista::data::{ProblemKind, Split, Trajectory};
 
 fn root() -> PathBuf {
     Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/fixtures/traj")
@@ -25,8 +25,30 @@ fn index(mode: StepSizeMode) -> SampleIndex {
         ..SampleConfig::default()
     };
     let (index, skipped) = SampleIndex::build(&root(), &good_only(), &cfg, Split::All).unwrap();
-    assert!(skipped.is_empty(), "{skipped:?}");
+    // stopped (12 frames, standing still) gives no sample: too short for s_max = 2 (19 frames)
+    // before it is stationary.
+    assert_eq!(skipped.len(), 1, "{skipped:?}");
+    assert!(skipped[0].path.ends_with("good/stopped") && skipped[0].kind == ProblemKind::TooShort);
     index
+}
+
+/// The good fixtures loaded by hand: `SampleIndex::new` keeps trajectories without anchors
+/// (stopped) listed for `sample_at`.
+fn listed(mode: StepSizeMode) -> SampleIndex {
+    let data = good_only();
+    let trajs = ["straight_slow", "straight_fast", "turn90", "stopped"]
+        .iter()
+        .map(|n| Trajectory::load(&root().join("good").join(n)).unwrap())
+        .collect();
+    let cfg = SampleConfig {
+        step_size: mode,
+        ..SampleConfig::default()
+    };
+    SampleIndex::new(
+        cfg,
+        vec![("good".into(), data.datasets["good"].clone(), trajs)],
+    )
+    .unwrap()
 }
 
 const TOL: f32 = 1e-5;
@@ -243,35 +265,42 @@ fn waypoint_mode_in_the_middle_matches_the_step() {
 fn stopped_robot_is_guarded() {
     // stopped: p ≡ (1, 2): every φ mode but the dataset constant gives 0 → raised to 0.01 m;
     // all displacements are 0, so labels are 0 with heading (cos, sin) = (1, 0).
+    // A goal where the robot already stands has no action to learn: the mask is off.
     for mode in [StepSizeMode::Trajectory, StepSizeMode::Waypoints] {
-        let s = index(mode).sample_at("good", "stopped", 4, 1, 3).unwrap();
+        let s = listed(mode).sample_at("good", "stopped", 4, 1, 3).unwrap();
         assert!(s.phi_guarded, "{mode:?}");
         assert_eq!(s.phi, 0.01);
         assert_rows(&s.waypoints, &[[0.0, 0.0, 1.0, 0.0]; 5], "waypoints");
         assert_rows(&s.history, &[[0.0, 0.0, 1.0, 0.0]; 4], "history");
         assert_eq!(s.distance, 0.0);
+        assert!(!s.action_mask, "zero-distance goal");
         assert!(s.waypoints.iter().flatten().all(|v| v.is_finite()));
     }
-    let s = index(StepSizeMode::DatasetConstant)
+    let s = listed(StepSizeMode::DatasetConstant)
         .sample_at("good", "stopped", 4, 1, 3)
         .unwrap();
     assert!(!s.phi_guarded && s.phi == 0.25);
 }
 
 #[test]
-fn action_mask_bound() {
-    // max_action_goal = 10: g = 10 is masked in, g = 11 out (turn90 t = 4, s = 1 has room to 15).
+fn action_mask_bounds_are_strict() {
+    // The authors' rule: min_action_goal (0) < g < max_action_goal (10). turn90 t = 4, s = 1
+    // has room to g = 15: 9 is in, 10 and 11 out, 1 in.
     let idx = index(StepSizeMode::Trajectory);
-    assert!(
-        idx.sample_at("good", "turn90", 4, 1, 10)
+    let mask = |idx: &SampleIndex, g| {
+        idx.sample_at("good", "turn90", 4, 1, g)
             .unwrap()
             .action_mask
-    );
-    assert!(
-        !idx.sample_at("good", "turn90", 4, 1, 11)
-            .unwrap()
-            .action_mask
-    );
+    };
+    assert!(mask(&idx, 9) && mask(&idx, 1));
+    assert!(!mask(&idx, 10) && !mask(&idx, 11));
+    // A raised lower bound is strict too: with min_action_goal = 2, g = 2 is out, 3 in.
+    let cfg = SampleConfig {
+        min_action_goal: 2,
+        ..SampleConfig::default()
+    };
+    let (idx, _) = SampleIndex::build(&root(), &good_only(), &cfg, Split::All).unwrap();
+    assert!(!mask(&idx, 2) && mask(&idx, 3));
 }
 
 #[test]
@@ -287,25 +316,20 @@ fn mirrored_sample_flips_left_and_right() {
 
 #[test]
 fn index_candidates_by_hand() {
-    // k = 5, ℓ = 5, spacings {1, 2}, end_slack 0: valid t satisfy 4s ≤ t and t + 5s ≤ T − 1.
-    // T = 24: s=1 → t ∈ [4, 18] (15 anchors); s=2 also allowed for t ∈ [8, 13].
-    // T = 20 (turn90): t ∈ [4, 14] → 11; T = 12 (stopped): t ∈ [4, 6] → 3. All: 15+15+11+3 = 44.
+    // k = 5, ℓ = 5, spacings {1, 2}, end_slack 0: every spacing must fit, so t ≥ 4·2 and
+    // t + 5·2 ≤ T − 1. T = 24: t ∈ [8, 13] (6 anchors, twice); T = 20 (turn90): t ∈ [8, 9] (2);
+    // stopped (T = 12) is skipped. All: 6 + 6 + 2 = 14, each with both spacings.
     let idx = index(StepSizeMode::Trajectory);
-    assert_eq!(idx.len(), 44);
+    assert_eq!(idx.len(), 14);
     let slow = idx.find("good", "straight_slow").unwrap();
     let anchors: Vec<_> = (0..idx.len())
         .map(|i| idx.anchor(i))
         .filter(|a| a.traj as usize == slow)
         .collect();
-    assert_eq!(anchors.first().map(|a| a.time), Some(4));
-    assert_eq!(anchors.last().map(|a| a.time), Some(18));
-    let two: Vec<u32> = anchors
-        .iter()
-        .filter(|a| a.max_spacing == 2)
-        .map(|a| a.time)
-        .collect();
-    assert_eq!(two, (8..=13).collect::<Vec<u32>>());
-    // The train split (straight_slow, turn90, stopped) has 15 + 11 + 3.
+    let times: Vec<u32> = anchors.iter().map(|a| a.time).collect();
+    assert_eq!(times, (8..=13).collect::<Vec<u32>>());
+    assert!(anchors.iter().all(|a| a.max_spacing == 2 && a.end == 24));
+    // The train split (straight_slow, turn90, stopped) has 6 + 2.
     let (train, _) = SampleIndex::build(
         &root(),
         &good_only(),
@@ -313,7 +337,7 @@ fn index_candidates_by_hand() {
         Split::Train,
     )
     .unwrap();
-    assert_eq!(train.len(), 29);
+    assert_eq!(train.len(), 8);
 }
 
 #[test]
@@ -342,11 +366,12 @@ fn seeded_draws_are_reproducible_and_in_range() {
             goals.insert(k.goal_offset);
         }
     }
-    // s is uniform over {1, 2} where both fit: about half (binomial: 14 such anchors × 50 epochs = 700 draws, sd ≈ 0.019).
+    // s is uniform over {1, 2}: about half (binomial: 14 anchors × 50 epochs = 700 draws,
+    // sd ≈ 0.019).
     let frac = seen_s2 as f64 / total_s_choice as f64;
     assert!((0.44..0.56).contains(&frac), "{frac}");
-    // Goals reach both ends of the range (t = 4 on a 24-frame trajectory allows g up to 19).
-    assert!(goals.contains(&1) && goals.contains(&19), "{goals:?}");
+    // Goals reach both ends of the range (t = 8, s = 1 on a 24-frame trajectory allows g ≤ 15).
+    assert!(goals.contains(&1) && goals.contains(&15), "{goals:?}");
     // Another seed draws differently; the epoch order is a permutation.
     assert!((0..idx.len()).any(|i| idx.draw(8, 0, i) != idx.draw(7, 0, i)));
     let mut order = idx.epoch_order(7, 3);
@@ -373,4 +398,132 @@ fn bad_requests_are_errors_not_panics() {
     // key() holds explicit choices to the anchor's ranges.
     assert!(idx.key(0, 3, 1).is_err());
     assert!(idx.key(0, 1, 1).is_ok());
+}
+
+/// A one-dataset config at `rate_hz` (down to 2 Hz) with `end_slack` frames.
+fn dataset(rate_hz: f64, end_slack: usize) -> DatasetConfig {
+    let text = format!(
+        "[datasets.d]\ndata_folder = \"d\"\nsplit_folder = \"s\"\nprocessed_rate_hz = {rate_hz:?}\n\
+         min_rate_hz = 2.0\nmetric_waypoint_spacing = 0.1\nend_slack = {end_slack}\n"
+    );
+    DataConfig::from_str(&text).unwrap().datasets["d"].clone()
+}
+
+/// A trajectory along +x (facing +x) through the given positions.
+fn along_x(name: &str, xs: Vec<f64>) -> Trajectory {
+    let n = xs.len();
+    Trajectory {
+        name: name.into(),
+        dir: PathBuf::from(name),
+        positions: xs.into_iter().map(|x| [x, 0.0]).collect(),
+        yaws: vec![0.0; n],
+        image_ext: "jpg".into(),
+    }
+}
+
+fn steps(n: usize, step: f64) -> Vec<f64> {
+    (0..n).map(|i| step * i as f64).collect()
+}
+
+#[test]
+fn spacing_draws_are_uniform_over_the_dataset_spacings() {
+    // 12 Hz down to 2 Hz: spacings 1 … 6. Three 120-frame trajectories: current frames
+    // 4·6 ≤ t < 120 − 5·6, 66 each. A per-t spacing range would let t near the ends draw only
+    // small spacings (t = 8 only s ≤ 2), skewing the histogram toward s = 1.
+    let trajs = (0..3)
+        .map(|i| along_x(&format!("t{i}"), steps(120, 0.05)))
+        .collect();
+    let idx = SampleIndex::new(
+        SampleConfig::default(),
+        vec![("d".into(), dataset(12.0, 0), trajs)],
+    )
+    .unwrap();
+    assert_eq!(idx.len(), 3 * 66);
+    let mut hist = [0usize; 7];
+    let epochs = 200;
+    for epoch in 0..epochs {
+        for i in 0..idx.len() {
+            let k = idx.draw(5, epoch, i);
+            hist[k.spacing] += 1;
+            assert!(!idx.get(&k).unwrap().padded, "{k:?}");
+        }
+    }
+    // 39,600 draws, 6,600 expected per spacing, sd = √(39600 · 1/6 · 5/6) ≈ 74: allow 5 sd.
+    let total = (epochs as usize) * idx.len();
+    assert_eq!(hist[0], 0);
+    for (s, &count) in hist.iter().enumerate().skip(1) {
+        assert!(
+            count.abs_diff(total / 6) < 370,
+            "spacing {s}: {count} of {total} draws ({hist:?})"
+        );
+    }
+}
+
+#[test]
+fn samples_never_span_a_backward_step() {
+    // 4 Hz, spacings {1, 2}, end_slack 2. Frames 0…39 forward 0.1 m; frame 40 steps back
+    // 0.5 m; frames 41…79 forward 0.2 m. Runs [0, 40) and [40, 80): current frames
+    // 8 ≤ t < 40 − 10 (22; no slack at a cut) and 48 ≤ t < 80 − 2 − 10 (20).
+    let mut xs = steps(40, 0.1);
+    let back = xs[39] - 0.5;
+    xs.extend((0..40).map(|i| back + 0.2 * i as f64));
+    let traj = along_x("rev", xs);
+    assert_eq!(traj.forward_runs(), vec![0..40, 40..80]);
+    let make = |cut| {
+        let cfg = SampleConfig {
+            cut_backwards: cut,
+            ..SampleConfig::default()
+        };
+        SampleIndex::new(cfg, vec![("d".into(), dataset(4.0, 2), vec![traj.clone()])]).unwrap()
+    };
+    let idx = make(true);
+    assert_eq!(idx.len(), 22 + 20);
+    let times: Vec<u32> = (0..idx.len()).map(|i| idx.anchor(i).time).collect();
+    assert_eq!(times, (8..30).chain(48..68).collect::<Vec<u32>>());
+    for epoch in 0..30 {
+        for i in 0..idx.len() {
+            let k = idx.draw(1, epoch, i);
+            let s = idx.get(&k).unwrap();
+            let end = if k.time < 40 { 40 } else { 80 };
+            let start = end - 40;
+            assert!(s.obs_frames[0] >= start && s.goal_frame < end, "{k:?}");
+            assert!(k.time + 5 * k.spacing < end, "{k:?}");
+            // φ is the run's own: 0.1 m or 0.2 m per frame.
+            let want = if end == 40 { 0.1 } else { 0.2 } * k.spacing as f64;
+            assert!(close(s.phi, want), "{k:?}: φ = {}", s.phi);
+        }
+    }
+    // Off: one run, current frames 8 ≤ t < 80 − 2 − 10.
+    assert_eq!(make(false).len(), 60);
+}
+
+#[test]
+fn near_stationary_trajectories_give_no_samples() {
+    // 40 frames at 4 Hz: 0.1 m/frame moves; 0.004 m/frame (1.6 cm/s) is below min_mean_step
+    // = 0.02 m per 4 Hz frame. At 12 Hz, 0.01 m/frame is 0.03 m per 4 Hz frame: it moves.
+    let idx = |rate: f64, cfg: SampleConfig, step: f64| {
+        let t = along_x("t", steps(if rate > 4.0 { 120 } else { 40 }, step));
+        SampleIndex::new(cfg, vec![("d".into(), dataset(rate, 0), vec![t])]).unwrap()
+    };
+    let d = SampleConfig::default();
+    assert_eq!(idx(4.0, d.clone(), 0.1).len(), 40 - 18);
+    assert_eq!(idx(4.0, d.clone(), 0.004).len(), 0);
+    assert_eq!(idx(12.0, d.clone(), 0.01).len(), 120 - 54);
+    let off = SampleConfig {
+        min_mean_step: 0.0,
+        ..d.clone()
+    };
+    assert_eq!(idx(4.0, off, 0.004).len(), 40 - 18);
+    // The trajectory stays listed for `sample_at`; the check names the rule.
+    assert!(idx(4.0, d.clone(), 0.004)
+        .sample_at("d", "t", 20, 1, 1)
+        .is_ok());
+    let p = vista::data::sample::stationary_problem(
+        &along_x("t", steps(40, 0.004)),
+        &d,
+        &dataset(4.0, 0),
+    )
+    .unwrap();
+    assert_eq!(p.kind, ProblemKind::Stationary);
+    assert!(p.detail.contains("min_mean_step"), "{}", p.detail);
 }

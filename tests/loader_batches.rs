@@ -422,3 +422,29 @@ fn test_loaders_cover_each_dataset_without_augmentation() {
         }
     }
 }
+
+#[test]
+fn test_loaders_leave_out_absent_datasets() {
+    let (dir, mut data, _index) = world();
+    let mut absent = data.datasets.values().next().unwrap().clone();
+    absent.data_folder = "not_downloaded".into();
+    data.datasets.insert("absent".into(), absent);
+    let loaders = test_loaders(
+        dir.path(),
+        &data,
+        &SampleConfig::default(),
+        small(AugmentConfig::none()),
+        0,
+        device(),
+    )
+    .unwrap();
+    let names: Vec<&str> = loaders.iter().map(|(n, _)| n.as_str()).collect();
+    assert_eq!(names.len(), data.datasets.len() - 1);
+    assert!(!names.contains(&"absent"));
+    // Training's index of the same config: the absent dataset is a note, the loader builds.
+    let (index, notes) =
+        SampleIndex::build(dir.path(), &data, &SampleConfig::default(), Split::Train).unwrap();
+    assert_eq!(notes.len(), 1, "{notes:?}");
+    assert!(notes[0].to_string().contains("dataset 'absent'"));
+    assert!(Loader::new(index, &data, small(AugmentConfig::none()), 0, device()).is_ok());
+}

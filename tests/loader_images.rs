@@ -169,6 +169,8 @@ fn depth_frames_are_scaled_and_replicated() {
     to_depth(dir.path(), &data, &names[1], true);
     data.datasets.get_mut(&names[0]).unwrap().image_kind = ImageKind::Depth8;
     data.datasets.get_mut(&names[1]).unwrap().image_kind = ImageKind::Depth16;
+    // Counts in mm with 65.535 m as white: count / 65535, the same grey as the 8-bit frames.
+    data.datasets.get_mut(&names[1]).unwrap().depth_max_m = 65.535;
     data.datasets.remove(&names[2]);
     let (h, w) = (24, 32);
     let config = LoaderConfig {
@@ -191,8 +193,8 @@ fn depth_frames_are_scaled_and_replicated() {
     let n = h * w;
     for (i, key) in b.keys.iter().enumerate() {
         let s = loader.index().get(key).unwrap();
-        // Hand-computed: the grey plane in [0, 1] (8-bit /255 or 16-bit /65535: equal here as
-        // v16 = 257·v8), resized as one channel.
+        // Hand-computed: the grey plane in [0, 1] (8-bit /255, 16-bit · 0.001 m / 65.535 m =
+        // /65535: equal here as v16 = 257·v8), resized as one channel.
         let img = image::open(&s.goal_image).unwrap();
         let deep = b.datasets[i] == names[1];
         let plane: Vec<f32> = if deep {

@@ -62,8 +62,8 @@ enum Command {
         /// Frames between consecutive observations/waypoints.
         #[arg(long)]
         spacing: usize,
-        /// Goal offset g in steps of the spacing (default: max_action_goal, or the farthest
-        /// goal inside the trajectory if that is nearer).
+        /// Goal offset g in steps of the spacing (default: the farthest goal whose action
+        /// counts, max_action_goal − 1, or the farthest inside the trajectory if nearer).
         #[arg(long)]
         goal: Option<usize>,
         #[arg(long)]
@@ -178,6 +178,23 @@ fn run(cli: Cli) -> Result<ExitCode> {
                             );
                         }
                     }
+                    if !d.backward.is_empty() {
+                        let steps: usize = d.backward.iter().map(|b| b.1).sum();
+                        let first: Vec<&str> =
+                            d.backward.iter().take(3).map(|b| b.0.as_str()).collect();
+                        out!(
+                            "NOTE {}: {} trajectories move backward ({steps} steps; first: {}{}); {}",
+                            d.dataset,
+                            d.backward.len(),
+                            first.join(", "),
+                            if d.backward.len() > 3 { ", …" } else { "" },
+                            if sample_cfg.cut_backwards {
+                                "samples never span a backward step (cut_backwards)"
+                            } else {
+                                "cut_backwards is off: samples may span them"
+                            }
+                        );
+                    }
                     out!(
                         "{}: {} trajectories, {} ok ({} frames), {} bad",
                         d.dataset,
@@ -196,7 +213,10 @@ fn run(cli: Cli) -> Result<ExitCode> {
             })
         }
         Command::Stats { json, .. } => {
-            let s = stats::collect(&root, &data)?;
+            let (s, notes) = stats::collect(&root, &data, &sample_cfg)?;
+            for n in &notes {
+                eprintln!("note: {n}");
+            }
             if json {
                 out!("{}", serde_json::to_string_pretty(&s)?);
             } else {
@@ -224,17 +244,17 @@ fn run(cli: Cli) -> Result<ExitCode> {
             )
             .map_err(anyhow::Error::msg)?;
             let goal = goal.unwrap_or_else(|| {
-                sample_cfg
-                    .max_action_goal
+                (sample_cfg.max_action_goal - 1)
                     .min(index.max_goal_offset(0, time, spacing))
                     .max(1)
             });
-            let (k, l) = (sample_cfg.context, sample_cfg.horizon);
-            let lo = (k - 1) * spacing;
-            let hi = n as isize - ds.end_slack as isize - (l * spacing) as isize;
+            // The index's range: every spacing of the dataset fits (see data::sample).
+            let (k, l, s_max) = (sample_cfg.context, sample_cfg.horizon, ds.max_spacing());
+            let lo = (k - 1) * s_max;
+            let hi = n as isize - ds.end_slack_frames() as isize - (l * s_max) as isize;
             if (time as isize) < lo as isize || time as isize >= hi {
                 eprintln!(
-                    "note: t = {time} at spacing {spacing} is outside the training range {lo} ≤ t < {hi}; frames past the ends are padded"
+                    "note: t = {time} is outside the training range {lo} ≤ t < {hi} (largest spacing {s_max}); frames past the ends are padded"
                 );
             }
             let s = index.sample_at(&dataset, &traj, time, spacing, goal)?;

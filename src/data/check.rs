@@ -1,5 +1,7 @@
-//! `vista-data check`: every bad trajectory folder with its reasons, and split files that name
-//! folders that do not exist or put one trajectory in both train and test.
+//! `vista-data check`: every bad trajectory folder with its reasons (near-stationary and
+//! too-short ones included: they give no samples), split files that name folders that do not
+//! exist or put one trajectory in both train and test, and the trajectories that move
+//! backward (not a defect: sampling cuts them there when `cut_backwards` is on).
 
 use std::collections::BTreeSet;
 use std::path::{Path, PathBuf};
@@ -8,7 +10,7 @@ use rayon::prelude::*;
 use serde::Serialize;
 
 use super::config::{DataConfig, DatasetConfig, SampleConfig};
-use super::sample::too_short_problem;
+use super::sample::{stationary_problem, too_short_problem};
 use super::split::{self, Split};
 use super::trajectory::{self, Problem};
 
@@ -23,6 +25,8 @@ pub struct TrajCheck {
     pub name: String,
     /// Pose count when the poses could be read.
     pub frames: Option<usize>,
+    /// Backward steps (frames whose step from the previous one goes backward).
+    pub backward_steps: usize,
     pub problems: Vec<Problem>,
 }
 
@@ -35,6 +39,8 @@ pub struct DatasetCheck {
     pub ok: usize,
     pub frames_ok: usize,
     pub bad: Vec<TrajCheck>,
+    /// Usable trajectories that move backward somewhere: (name, backward steps).
+    pub backward: Vec<(String, usize)>,
     /// Folder-level and split-file problems, one line each.
     pub errors: Vec<String>,
 }
@@ -56,12 +62,14 @@ pub fn check_trajectory(
     if let Some(t) = &traj {
         problems.extend(trajectory::check_images(t, opts.decode_images));
         problems.extend(too_short_problem(t, cfg, ds));
+        problems.extend(stationary_problem(t, cfg, ds));
     }
     TrajCheck {
         name: dir
             .file_name()
             .map(|n| n.to_string_lossy().into_owned())
             .unwrap_or_default(),
+        backward_steps: traj.as_ref().map_or(0, |t| t.backward_steps().len()),
         frames: traj.map(|t| t.len()),
         problems,
     }
@@ -82,6 +90,7 @@ pub fn check_dataset(
         ok: 0,
         frames_ok: 0,
         bad: Vec::new(),
+        backward: Vec::new(),
         errors: Vec::new(),
     };
     let mut dirs: Vec<PathBuf> = match std::fs::read_dir(&folder) {
@@ -108,6 +117,9 @@ pub fn check_dataset(
         if r.problems.is_empty() {
             out.ok += 1;
             out.frames_ok += r.frames.unwrap_or(0);
+            if r.backward_steps > 0 {
+                out.backward.push((r.name.clone(), r.backward_steps));
+            }
         } else {
             out.bad.push(r);
         }

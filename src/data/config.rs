@@ -29,12 +29,53 @@ pub struct DatasetConfig {
     pub min_rate_hz: f64,
     /// Metres per frame at the processed rate (ViNT's constant, for `dataset_constant` φ).
     pub metric_waypoint_spacing: f64,
-    /// Frames dropped at the end as current frames (trajectories that end in collisions).
+    /// Frames at the processed rate dropped at the end as current frames (trajectories that
+    /// end in collisions). Resolved from `end_slack_s` when that is given.
     #[serde(default)]
     pub end_slack: usize,
+    /// The same in seconds, so one value fits every rate: ViNT's 3 frames at 4 Hz are 0.75 s,
+    /// which is 9 frames of a 12 Hz copy. Rounded up to whole frames.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub end_slack_s: Option<f64>,
     /// How the loader decodes images.
     #[serde(default)]
     pub image_kind: ImageKind,
+    /// `depth16` only: metres per count of the PNG (0.001: millimetres, the ROS `16UC1` and
+    /// RealSense convention).
+    #[serde(default = "default_depth_unit_m")]
+    pub depth_unit_m: f64,
+    /// `depth16` only: the depth (m) that maps to 1.0; nearer is darker, farther clamps to 1.
+    #[serde(default = "default_depth_max_m")]
+    pub depth_max_m: f64,
+}
+
+fn default_depth_unit_m() -> f64 {
+    0.001
+}
+
+fn default_depth_max_m() -> f64 {
+    10.0
+}
+
+/// How the frames of `depth8` / `depth16` datasets are scaled:
+/// - `depth8`: value / 255 (already a normalized 8-bit rendering);
+/// - `depth16`: metric depth, `clamp(count · unit_m / max_m, 0, 1)`; a count of 0 (no reading
+///   on most sensors) comes out as 0, like the nearest depth.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct DepthScale {
+    /// Metres per count.
+    pub unit_m: f64,
+    /// Metres that map to 1.0.
+    pub max_m: f64,
+}
+
+impl Default for DepthScale {
+    fn default() -> Self {
+        DepthScale {
+            unit_m: default_depth_unit_m(),
+            max_m: default_depth_max_m(),
+        }
+    }
 }
 
 #[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Serialize, Deserialize)]
@@ -82,13 +123,25 @@ pub struct SampleConfig {
     /// Goal offsets g (in steps of s) are drawn uniformly from [min_goal, max_goal].
     pub min_goal: usize,
     pub max_goal: usize,
-    /// The action loss is masked in (mask = true) only when g ≤ this.
+    /// The action loss counts (mask = true) only when min_action_goal < g < max_action_goal,
+    /// both strict, and the goal is not where the robot stands (distance > 0): the authors'
+    /// `(distance < max_action_distance) & (distance > min_action_distance)` with their
+    /// config's bounds 0 and 10.
+    pub min_action_goal: usize,
     pub max_action_goal: usize,
     pub step_size: StepSizeMode,
     /// Stopped-robot guard (metres): φ is raised to at least this, so a robot standing still
     /// gets labels ≈ 0 instead of odometry noise divided by ≈ 0. 1 cm is ~10× below the
     /// smallest per-frame step in the five datasets.
     pub min_step_size: f64,
+    /// Near-stationary guard (metres per 4 Hz frame, i.e. per 0.25 s): a trajectory, or a run
+    /// between backward steps, whose mean step is below this gives no samples. The authors
+    /// leave trajectories under 0.02 m per (4 Hz) frame out of their step statistics; their φ
+    /// would be noise. Rescaled by the processed rate, so it is 0.08 m/s at any rate. 0 = off.
+    pub min_mean_step: f64,
+    /// Never sample across a backward step (the authors' `filter_backwards`, done here at
+    /// index time): each sample's frames and goal lie in one run of forward motion.
+    pub cut_backwards: bool,
     pub bad_trajectory: BadTrajectoryPolicy,
 }
 
@@ -99,9 +152,12 @@ impl Default for SampleConfig {
             horizon: 5,
             min_goal: 1,
             max_goal: 20,
+            min_action_goal: 0,
             max_action_goal: 10,
             step_size: StepSizeMode::Trajectory,
             min_step_size: 0.01,
+            min_mean_step: 0.02,
+            cut_backwards: true,
             bad_trajectory: BadTrajectoryPolicy::Skip,
         }
     }
@@ -133,7 +189,7 @@ impl DataConfig {
     }
 
     fn parse(text: &str, origin: &str) -> Result<Self, ConfigError> {
-        let cfg: DataConfig = toml::from_str(text).map_err(|e| ConfigError::Invalid {
+        let mut cfg: DataConfig = toml::from_str(text).map_err(|e| ConfigError::Invalid {
             origin: origin.to_owned(),
             message: e.to_string(),
         })?;
@@ -141,6 +197,10 @@ impl DataConfig {
             origin: origin.to_owned(),
             message,
         })?;
+        // Every reader of `end_slack` (the index, `check`, the evaluation) sees frames.
+        for d in cfg.datasets.values_mut() {
+            d.end_slack = d.end_slack_frames();
+        }
         Ok(cfg)
     }
 
@@ -190,7 +250,48 @@ impl DatasetConfig {
                 self.metric_waypoint_spacing
             ));
         }
+        if let Some(s) = self.end_slack_s {
+            if !(s.is_finite() && s >= 0.0) {
+                return Err(format!("end_slack_s = {s} must be ≥ 0"));
+            }
+            let frames = self.end_slack_frames();
+            if self.end_slack != 0 && self.end_slack != frames {
+                return Err(format!(
+                    "end_slack = {} and end_slack_s = {s} ({frames} frames at {} Hz) disagree: \
+                     give one of them",
+                    self.end_slack, self.processed_rate_hz
+                ));
+            }
+        }
+        for (name, v) in [
+            ("depth_unit_m", self.depth_unit_m),
+            ("depth_max_m", self.depth_max_m),
+        ] {
+            if !pos(v) {
+                return Err(format!("{name} = {v} must be > 0"));
+            }
+        }
         Ok(())
+    }
+
+    /// `end_slack` in frames at the processed rate: `⌈end_slack_s · rate⌉` when seconds are
+    /// given, else `end_slack`.
+    pub fn end_slack_frames(&self) -> usize {
+        match self.end_slack_s {
+            Some(s) if s.is_finite() && s > 0.0 => {
+                (s * self.processed_rate_hz - 1e-9).ceil().max(0.0) as usize
+            }
+            Some(_) => 0,
+            None => self.end_slack,
+        }
+    }
+
+    /// How `depth16` counts become [0, 1].
+    pub fn depth_scale(&self) -> DepthScale {
+        DepthScale {
+            unit_m: self.depth_unit_m,
+            max_m: self.depth_max_m,
+        }
     }
 
     /// The spacings s whose effective rate `processed_rate_hz / s` lies in
@@ -230,13 +331,31 @@ impl SampleConfig {
                 self.min_step_size
             ));
         }
+        if !(self.min_mean_step.is_finite() && self.min_mean_step >= 0.0) {
+            return Err(format!(
+                "min_mean_step = {} must be ≥ 0",
+                self.min_mean_step
+            ));
+        }
+        if self.min_action_goal >= self.max_action_goal {
+            return Err(format!(
+                "action goal bounds {} < g < {} admit no goal",
+                self.min_action_goal, self.max_action_goal
+            ));
+        }
         Ok(())
     }
 
-    /// Fewest frames a trajectory needs for one sample at spacing 1:
-    /// t ≥ k−1 and t + ℓ < T − end_slack.
-    pub fn min_frames(&self, end_slack: usize) -> usize {
-        (self.context - 1) + self.horizon + end_slack + 1
+    /// Fewest frames a trajectory needs for one sample at every spacing up to `max_spacing`
+    /// (the index only offers current frames where all of them fit):
+    /// t ≥ (k−1)·s_max and t + ℓ·s_max < T − end_slack.
+    pub fn min_frames(&self, end_slack: usize, max_spacing: usize) -> usize {
+        (self.context - 1 + self.horizon) * max_spacing.max(1) + end_slack + 1
+    }
+
+    /// Whether the action loss counts for goal offset `g` at normalized distance `distance`.
+    pub fn action_mask(&self, g: usize, distance: f64) -> bool {
+        self.min_action_goal < g && g < self.max_action_goal && distance > 0.0
     }
 }
 
@@ -289,7 +408,10 @@ image_kind = "rgb"
             min_rate_hz: m,
             metric_waypoint_spacing: 0.1,
             end_slack: 0,
+            end_slack_s: None,
             image_kind: ImageKind::Rgb,
+            depth_unit_m: 0.001,
+            depth_max_m: 10.0,
         };
         // 12 Hz down to 2 Hz: 12/6 = 2 is in, 12/7 ≈ 1.71 is out.
         assert_eq!(ds(12.0, 2.0).spacings(), vec![1, 2, 3, 4, 5, 6]);
@@ -301,6 +423,61 @@ image_kind = "rgb"
     }
 
     #[test]
+    fn end_slack_in_seconds_scales_with_the_rate() {
+        // ViNT's 3 frames at 4 Hz = 0.75 s: 3 frames at 4 Hz, 9 at 12 Hz, ⌈2.25⌉ = 3 at 3 Hz.
+        let at = |rate: f64| {
+            let text = RECON
+                .replace("end_slack = 3", "end_slack_s = 0.75")
+                .replace(
+                    "processed_rate_hz = 4.0",
+                    &format!("processed_rate_hz = {rate:?}"),
+                );
+            DataConfig::from_str(&text).unwrap().datasets["recon"].end_slack
+        };
+        assert_eq!((at(4.0), at(12.0), at(3.0)), (3, 9, 3));
+        // Both given and agreeing is fine; disagreeing names both fields.
+        let both = RECON.replace("end_slack = 3", "end_slack = 3\nend_slack_s = 0.75");
+        assert_eq!(
+            DataConfig::from_str(&both).unwrap().datasets["recon"].end_slack,
+            3
+        );
+        let bad = RECON.replace("end_slack = 3", "end_slack = 3\nend_slack_s = 2.0");
+        let e = DataConfig::from_str(&bad).unwrap_err().to_string();
+        assert!(e.contains("end_slack_s") && e.contains("disagree"), "{e}");
+    }
+
+    #[test]
+    fn depth_scale_defaults_and_validation() {
+        let c = DataConfig::from_str(RECON).unwrap();
+        let d = c.datasets["recon"].depth_scale();
+        assert_eq!((d.unit_m, d.max_m), (0.001, 10.0));
+        let bad = RECON.replace(
+            "image_kind = \"rgb\"",
+            "image_kind = \"depth16\"\ndepth_max_m = 0",
+        );
+        let e = DataConfig::from_str(&bad).unwrap_err().to_string();
+        assert!(e.contains("depth_max_m"), "{e}");
+    }
+
+    #[test]
+    fn action_mask_bounds_are_strict() {
+        let c = SampleConfig::default();
+        // 0 < g < 10, and never for a goal at the robot's own position.
+        assert!(!c.action_mask(10, 3.0) && c.action_mask(9, 3.0) && c.action_mask(1, 0.1));
+        assert!(!c.action_mask(1, 0.0));
+        let c = SampleConfig {
+            min_action_goal: 2,
+            ..SampleConfig::default()
+        };
+        assert!(!c.action_mask(2, 1.0) && c.action_mask(3, 1.0));
+        let none = SampleConfig {
+            min_action_goal: 10,
+            ..SampleConfig::default()
+        };
+        assert!(none.validate().is_err());
+    }
+
+    #[test]
     fn sample_config_defaults_and_partial_toml() {
         let c: SampleConfig = toml::from_str("step_size = \"dataset_constant\"").unwrap();
         assert_eq!(c.step_size, StepSizeMode::DatasetConstant);
@@ -308,7 +485,11 @@ image_kind = "rgb"
             (c.context, c.horizon, c.max_goal, c.max_action_goal),
             (5, 5, 20, 10)
         );
-        assert_eq!(c.min_frames(3), 13);
+        assert_eq!(c.min_frames(3, 1), 13);
+        // Every spacing up to 2 must fit: 4·2 before t, 5·2 after it, 3 slack frames.
+        assert_eq!(c.min_frames(3, 2), 22);
+        assert_eq!((c.min_mean_step, c.min_action_goal), (0.02, 0));
+        assert!(c.cut_backwards);
         assert!(toml::from_str::<SampleConfig>("horizn = 3").is_err());
         let bad = SampleConfig {
             min_goal: 0,

@@ -15,7 +15,7 @@ use std::time::Instant;
 
 use image::DynamicImage;
 
-use super::config::ImageKind;
+use super::config::{DepthScale, ImageKind};
 use crate::preprocess::{resize_planar, rgb_to_planar};
 
 /// How files become model-input frames; fixed for one loader (the cache key is the path alone).
@@ -110,12 +110,24 @@ pub fn decode_file(path: &Path) -> Result<DynamicImage, FrameError> {
     image::load_from_memory(&bytes).map_err(|e| corrupt(e.to_string()))
 }
 
-/// A decoded image → `[3, H, W]` in [0, 1]: crop, convert, resize. Depth images are scaled by
-/// their full range (8-bit /255, 16-bit /65535), resized as one channel and replicated to three,
-/// so a depth frame enters the RGB encoder as a grey image.
+/// [`frame_from_image_scaled`] with the default [`DepthScale`] (millimetres, 10 m = 1.0).
 pub fn frame_from_image(
     img: &DynamicImage,
     kind: ImageKind,
+    spec: &FrameSpec,
+    path: &Path,
+) -> Result<Vec<f32>, FrameError> {
+    frame_from_image_scaled(img, kind, DepthScale::default(), spec, path)
+}
+
+/// A decoded image → `[3, H, W]` in [0, 1]: crop, convert, resize. Depth images are scaled
+/// (8-bit: /255; 16-bit: metric, `clamp(count · unit_m / max_m, 0, 1)`, since a 16-bit PNG in
+/// millimetres divided by its full range 65535 would put 0–10 m in the darkest 15%), resized as
+/// one channel and replicated to three, so a depth frame enters the RGB encoder as a grey image.
+pub fn frame_from_image_scaled(
+    img: &DynamicImage,
+    kind: ImageKind,
+    depth: DepthScale,
     spec: &FrameSpec,
     path: &Path,
 ) -> Result<Vec<f32>, FrameError> {
@@ -177,15 +189,21 @@ pub fn frame_from_image(
             } else {
                 crop_interleaved(g.as_raw(), w, 1, window)
             };
-            Ok(grey(px.iter().map(|&v| v as f32 / 65535.0).collect()))
+            let per_count = (depth.unit_m / depth.max_m) as f32;
+            Ok(grey(
+                px.iter()
+                    .map(|&v| (v as f32 * per_count).clamp(0.0, 1.0))
+                    .collect(),
+            ))
         }
     }
 }
 
-/// [`decode_file`] then [`frame_from_image`], timing each part.
+/// [`decode_file`] then [`frame_from_image_scaled`], timing each part.
 pub(crate) fn load_frame(
     path: &Path,
     kind: ImageKind,
+    depth: DepthScale,
     spec: &FrameSpec,
     timers: &FrameTimers,
 ) -> Result<Vec<f32>, FrameError> {
@@ -193,7 +211,7 @@ pub(crate) fn load_frame(
     let img = decode_file(path)?;
     add(&timers.decode_ns, t0);
     let t1 = Instant::now();
-    let frame = frame_from_image(&img, kind, spec, path)?;
+    let frame = frame_from_image_scaled(&img, kind, depth, spec, path)?;
     add(&timers.resize_ns, t1);
     Ok(frame)
 }
@@ -379,6 +397,52 @@ mod tests {
         assert!(FrameCache::new(0)
             .get_or_load::<()>(Path::new("x"), || Ok(vec![1.0]))
             .is_ok());
+    }
+
+    #[test]
+    fn depth16_in_millimetres_is_scaled_by_the_metric_range() {
+        // A hand-made 4×1 16-bit PNG: 0, 1 m, 5 m and 20 m in millimetres. With 10 m = 1.0 they
+        // are 0, 0.1, 0.5 and 1 (clamped); /65535 would give 0, 0.015, 0.076, 0.305.
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join("0.png");
+        let mm = [0u16, 1000, 5000, 20000];
+        image::ImageBuffer::<image::Luma<u16>, Vec<u16>>::from_fn(4, 1, |x, _| {
+            image::Luma([mm[x as usize]])
+        })
+        .save(&path)
+        .unwrap();
+        let img = decode_file(&path).unwrap();
+        let spec = FrameSpec {
+            size: [1, 4],
+            crop_aspect: None,
+        };
+        let scale = DepthScale {
+            unit_m: 0.001,
+            max_m: 10.0,
+        };
+        let f = frame_from_image_scaled(&img, ImageKind::Depth16, scale, &spec, &path).unwrap();
+        let want = resize_planar(&[0.0, 0.1, 0.5, 1.0], 1, 1, 4, 1, 4);
+        assert_eq!(f.len(), 3 * 4);
+        for c in 0..3 {
+            for (g, w) in f[c * 4..(c + 1) * 4].iter().zip(&want) {
+                assert!((g - w).abs() < 1e-6, "channel {c}: {f:?} vs {want:?}");
+            }
+        }
+        assert!((want[1] - 0.1).abs() < 1e-6 && (want[2] - 0.5).abs() < 1e-6);
+        // The default scale is the same (millimetres, 10 m); a 5 m range doubles the values.
+        assert_eq!(
+            frame_from_image(&img, ImageKind::Depth16, &spec, &path).unwrap(),
+            f
+        );
+        let near = DepthScale {
+            max_m: 5.0,
+            ..scale
+        };
+        let g = frame_from_image_scaled(&img, ImageKind::Depth16, near, &spec, &path).unwrap();
+        assert!(
+            (g[1] - 0.2).abs() < 1e-6 && (g[2] - 1.0).abs() < 1e-6,
+            "{g:?}"
+        );
     }
 
     #[test]

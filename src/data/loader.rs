@@ -32,7 +32,7 @@ use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
 
 use super::augment::{AugmentConfig, SampleAug};
-use super::config::{DataConfig, ImageKind, SampleConfig};
+use super::config::{DataConfig, DepthScale, ImageKind, SampleConfig};
 use super::frames::{load_frame, CacheStats, FrameCache, FrameError, FrameSpec, FrameTimers};
 use super::sample::{Sample, SampleIndex, SampleKey};
 use super::split::Split;
@@ -184,8 +184,8 @@ struct Entry {
 
 struct Inner {
     index: SampleIndex,
-    /// Image kind by dataset number of the index.
-    kinds: Vec<ImageKind>,
+    /// Image kind and depth scaling by dataset number of the index.
+    kinds: Vec<(ImageKind, DepthScale)>,
     config: LoaderConfig,
     spec: FrameSpec,
     seed: u64,
@@ -287,7 +287,7 @@ impl Loader {
                     indexed
                 );
             }
-            kinds.push(ds.image_kind);
+            kinds.push((ds.image_kind, ds.depth_scale()));
         }
         let mut sizes = vec![0usize; n_datasets];
         for i in 0..index.len() {
@@ -589,9 +589,13 @@ impl Inner {
         )
     }
 
-    fn frame(&self, path: &Path, kind: ImageKind) -> Result<Arc<[f32]>, FrameError> {
+    fn frame(
+        &self,
+        path: &Path,
+        (kind, depth): (ImageKind, DepthScale),
+    ) -> Result<Arc<[f32]>, FrameError> {
         self.cache.get_or_load(path, || {
-            load_frame(path, kind, &self.spec, &self.timers.frames)
+            load_frame(path, kind, depth, &self.spec, &self.timers.frames)
         })
     }
 
@@ -738,9 +742,9 @@ impl Inner {
 }
 
 /// One loader per dataset of `data` over its `Split::Test` trajectories, augmentation off and
-/// no mixture weights (the rest of `config` kept), sharing one worker pool. Datasets whose test
-/// split yields no sample are left out with a warning; trajectories the index skips are warned
-/// about (or refused, per `samples.bad_trajectory`).
+/// no mixture weights (the rest of `config` kept), sharing one worker pool. Datasets whose data
+/// folder is absent, or whose test split yields no sample, are left out with a warning;
+/// trajectories the index skips are warned about (or refused, per `samples.bad_trajectory`).
 pub fn test_loaders(
     root: &Path,
     data: &DataConfig,
@@ -757,6 +761,14 @@ pub fn test_loaders(
     let workers = pool(config.workers)?;
     let mut out = Vec::new();
     for (name, ds) in &data.datasets {
+        let folder = root.join(&ds.data_folder);
+        if !folder.exists() {
+            eprintln!(
+                "warning: {}; no test loader for it",
+                super::sample::missing_dataset(name, &folder)
+            );
+            continue;
+        }
         let one = DataConfig {
             datasets: BTreeMap::from([(name.clone(), ds.clone())]),
         };

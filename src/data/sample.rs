@@ -7,12 +7,19 @@
 //! - action history (paper §4, H_t = {a_{t−k+1} … a_{t−1}}): the k−1 displacements between
 //!   consecutive observation frames, each in the frame of its start, same four numbers; oldest
 //!   first, so `history[j]` goes from `obs_frames[j]` to `obs_frames[j+1]`;
-//! - goal frame t+g·s; distance label ‖p_t − p_goal‖/φ; action mask when g ≤ max_action_goal.
+//! - goal frame t+g·s; distance label ‖p_t − p_goal‖/φ; action mask when
+//!   min_action_goal < g < max_action_goal and the distance is not 0 (the authors' rule).
 //!
 //! Frames past either end are clamped (end padding repeats the last pose, start padding the
-//! first), so any (t, s, g) has defined labels; the index only offers candidates that need no
-//! padding: (k−1)s ≤ t < T − end_slack − ℓs (ViNT's range), goals ≤ T−1.
+//! first), so any (t, s, g) has defined labels. The index only offers samples that need no
+//! padding and never span a backward step: within each forward run [a, b) of a trajectory
+//! (the whole trajectory when `cut_backwards` is off), current frames
+//! a + (k−1)·s_max ≤ t < b − end_slack − ℓ·s_max (end_slack at the trajectory's own end only),
+//! goals < b. The range is fixed by the dataset's largest spacing s_max, as ViNT does, so that
+//! s can be drawn uniformly over all spacings at every t: a per-t range would offer only small
+//! spacings near the ends and skew the spacing distribution toward them.
 
+use std::ops::Range;
 use std::path::{Path, PathBuf};
 
 use serde::Serialize;
@@ -183,26 +190,45 @@ pub fn labels(
         history,
         goal_position: [(gl[0] * inv) as f32, (gl[1] * inv) as f32],
         distance: (distance(positions[t], positions[goal_frame]) * inv) as f32,
-        action_mask: g <= cfg.max_action_goal,
+        action_mask: cfg.action_mask(g, distance(positions[t], positions[goal_frame])),
         padded,
     }
 }
 
-/// A trajectory in the index, with its per-spacing step sizes precomputed.
+/// A run of frames with no backward step, with its per-spacing step sizes precomputed.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Run {
+    pub frames: Range<usize>,
+    /// `trajectory_step_size` over the run for s = 1 ..= the dataset's largest spacing
+    /// (index s−1): the paper's per-trajectory φ, a run being a trajectory as the authors cut it.
+    pub step_sizes: Vec<f64>,
+}
+
+/// A trajectory in the index with its forward runs (one run, the whole trajectory, when
+/// `cut_backwards` is off).
 #[derive(Debug, Clone)]
 pub struct IndexedTraj {
     pub dataset: usize,
     pub traj: Trajectory,
-    /// `trajectory_step_size` for s = 1 ..= the dataset's largest spacing (index s−1).
-    pub step_sizes: Vec<f64>,
+    pub runs: Vec<Run>,
 }
 
-/// A current frame with the largest spacing usable there (all of 1 ..= max_spacing are).
+impl IndexedTraj {
+    /// The run holding frame `t`.
+    pub fn run_of(&self, t: usize) -> Option<&Run> {
+        self.runs.iter().find(|r| r.frames.contains(&t))
+    }
+}
+
+/// A current frame; every spacing 1 ..= max_spacing fits there, goals run to `end`.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub struct Anchor {
     pub traj: u32,
     pub time: u32,
+    /// The dataset's largest spacing.
     pub max_spacing: u16,
+    /// End (exclusive) of the anchor's forward run: goals lie before it.
+    pub end: u32,
 }
 
 /// A fully specified sample: trajectory (index into the index's list), t, s, g.
@@ -242,7 +268,8 @@ pub struct SampleIndex {
 
 impl SampleIndex {
     /// Index already-loaded trajectories, grouped by dataset. Trajectories too short for one
-    /// sample stay listed (for `sample_at`) but contribute no anchors.
+    /// sample, or (nearly) standing still, stay listed (for `sample_at`) but contribute no
+    /// anchors.
     pub fn new(
         cfg: SampleConfig,
         datasets: Vec<(String, DatasetConfig, Vec<Trajectory>)>,
@@ -259,6 +286,7 @@ impl SampleIndex {
                 .map_err(|m| format!("dataset '{name}': {m}"))?;
             let d = index.datasets.len();
             let max_s = ds.max_spacing();
+            let end_slack = ds.end_slack_frames();
             for traj in trajs {
                 if traj.positions.len() != traj.yaws.len() || traj.is_empty() {
                     return Err(format!(
@@ -268,29 +296,45 @@ impl SampleIndex {
                         traj.yaws.len()
                     ));
                 }
-                let step_sizes = (1..=max_s)
-                    .map(|s| trajectory_step_size(&traj.positions, s))
+                let n = traj.len();
+                let frames: Vec<Range<usize>> = if index.cfg.cut_backwards {
+                    traj.forward_runs()
+                } else {
+                    std::iter::once(0..n).collect()
+                };
+                let runs: Vec<Run> = frames
+                    .into_iter()
+                    .map(|frames| Run {
+                        step_sizes: (1..=max_s)
+                            .map(|s| trajectory_step_size(&traj.positions[frames.clone()], s))
+                            .collect(),
+                        frames,
+                    })
                     .collect();
                 let ti = index.trajs.len() as u32;
-                let (k, l, n) = (index.cfg.context, index.cfg.horizon, traj.len());
-                for t in 0..n {
-                    let by_context = if k > 1 { t / (k - 1) } else { max_s };
-                    // t + ℓs < T − end_slack  ⇔  s ≤ (T − end_slack − 1 − t) / ℓ
-                    let room =
-                        (n as isize - ds.end_slack as isize - 1 - t as isize).max(0) as usize;
-                    let s = max_s.min(by_context).min(room / l);
-                    if s >= 1 {
+                let (k, l) = (index.cfg.context, index.cfg.horizon);
+                for run in &runs {
+                    // A (nearly) standing run's φ is odometry noise.
+                    if mean_step_per_4hz(run.step_sizes[0], &ds) < index.cfg.min_mean_step {
+                        continue;
+                    }
+                    let slack = if run.frames.end == n { end_slack } else { 0 };
+                    let lo = run.frames.start + (k - 1) * max_s;
+                    // t + ℓ·s_max < b − slack
+                    let hi = run.frames.end.saturating_sub(slack + l * max_s);
+                    for t in lo..hi {
                         index.anchors.push(Anchor {
                             traj: ti,
                             time: t as u32,
-                            max_spacing: s as u16,
+                            max_spacing: max_s as u16,
+                            end: run.frames.end as u32,
                         });
                     }
                 }
                 index.trajs.push(IndexedTraj {
                     dataset: d,
                     traj,
-                    step_sizes,
+                    runs,
                 });
             }
             index.datasets.push((name, ds));
@@ -300,7 +344,10 @@ impl SampleIndex {
 
     /// Load the datasets of a data config (`split` picks the trajectory names) and index them.
     /// Bad trajectories are skipped and returned, or refused, as `cfg.bad_trajectory` says;
-    /// a trajectory too short for one sample is always just skipped (and returned).
+    /// a trajectory too short for one sample or standing still is always just skipped (and
+    /// returned). A dataset whose data folder is absent is left out with a `missing_dataset`
+    /// note in the returned list (a user may hold only some of the configured datasets); none
+    /// present at all is an error.
     pub fn build(
         root: &Path,
         data: &DataConfig,
@@ -309,9 +356,9 @@ impl SampleIndex {
     ) -> anyhow::Result<(SampleIndex, Vec<Problem>)> {
         use rayon::prelude::*;
         cfg.validate().map_err(anyhow::Error::msg)?;
+        let (present, mut skipped) = present_datasets(root, data)?;
         let mut groups = Vec::new();
-        let mut skipped = Vec::new();
-        for (name, ds) in &data.datasets {
+        for (name, ds) in present {
             let names = split::trajectory_names(root, ds, split)
                 .map_err(|e| anyhow::anyhow!("dataset '{name}': {e}"))?;
             let folder = root.join(&ds.data_folder);
@@ -323,8 +370,8 @@ impl SampleIndex {
             for (traj, problems) in loaded {
                 match traj {
                     Some(t) if problems.is_empty() => {
-                        if t.len() < cfg.min_frames(ds.end_slack) {
-                            skipped.push(too_short(&t, cfg, ds));
+                        if let Some(p) = unusable_problem(&t, cfg, ds) {
+                            skipped.push(p);
                         } else {
                             good.push(t);
                         }
@@ -332,12 +379,9 @@ impl SampleIndex {
                     _ => skipped.extend(problems),
                 }
             }
-            groups.push((name.clone(), ds.clone(), good));
+            groups.push((name.to_owned(), ds.clone(), good));
         }
-        let fatal: Vec<&Problem> = skipped
-            .iter()
-            .filter(|p| p.kind != ProblemKind::TooShort)
-            .collect();
+        let fatal: Vec<&Problem> = skipped.iter().filter(|p| is_fatal(p.kind)).collect();
         if cfg.bad_trajectory == BadTrajectoryPolicy::Fail && !fatal.is_empty() {
             let lines: Vec<String> = fatal.iter().map(|p| p.to_string()).collect();
             anyhow::bail!(
@@ -394,22 +438,26 @@ impl SampleIndex {
 
     /// Largest goal offset inside the trajectory for (t, s), capped by `max_goal`.
     pub fn max_goal_offset(&self, traj: usize, time: usize, spacing: usize) -> usize {
-        let n = self.trajs[traj].traj.len();
-        self.cfg
-            .max_goal
-            .min(n.saturating_sub(1 + time) / spacing.max(1))
+        self.goal_limit(self.trajs[traj].traj.len(), time, spacing)
     }
 
-    /// The seeded draw for sample `i` of `epoch`: s uniform over the anchor's spacings, then g
-    /// uniform over [min_goal, max_goal] within the trajectory. The stream is
-    /// `SplitMix64::derive(seed, &[epoch, i])`: first `below(max_spacing)`, then `below(#goals)`,
-    /// so any worker computes any sample alone.
+    /// Largest goal offset before frame `end` for (t, s), capped by `max_goal`.
+    fn goal_limit(&self, end: usize, time: usize, spacing: usize) -> usize {
+        self.cfg
+            .max_goal
+            .min(end.saturating_sub(1 + time) / spacing.max(1))
+    }
+
+    /// The seeded draw for sample `i` of `epoch`: s uniform over all the dataset's spacings
+    /// (every anchor admits them all), then g uniform over [min_goal, max_goal] within the
+    /// anchor's run. The stream is `SplitMix64::derive(seed, &[epoch, i])`: first
+    /// `below(max_spacing)`, then `below(#goals)`, so any worker computes any sample alone.
     pub fn draw(&self, seed: u64, epoch: u64, i: usize) -> SampleKey {
         let a = self.anchors[i];
         let mut rng = SplitMix64::derive(seed, &[epoch, i as u64]);
         let spacing = 1 + rng.below(a.max_spacing as u64) as usize;
         let (traj, time) = (a.traj as usize, a.time as usize);
-        let hi = self.max_goal_offset(traj, time, spacing);
+        let hi = self.goal_limit(a.end as usize, time, spacing);
         let lo = self.cfg.min_goal.min(hi);
         let goal_offset = lo + rng.below((hi - lo + 1) as u64) as usize;
         SampleKey {
@@ -445,7 +493,7 @@ impl SampleIndex {
                 format!("anchor {i} allows 1..={}", a.max_spacing),
             ));
         }
-        let hi = self.max_goal_offset(traj, time, spacing);
+        let hi = self.goal_limit(a.end as usize, time, spacing);
         if goal_offset < self.cfg.min_goal.min(hi) || goal_offset > hi {
             return Err(self.range_err(
                 traj,
@@ -504,9 +552,14 @@ impl SampleIndex {
             ));
         }
         let (name, ds) = &self.datasets[it.dataset];
-        let traj_phi = match it.step_sizes.get(key.spacing - 1) {
-            Some(&p) => p,
-            None => trajectory_step_size(&tr.positions, key.spacing),
+        // φ of the run holding t; a run too short for this spacing (a frame between backward
+        // steps, asked for by `sample_at`) falls back to the whole trajectory.
+        let traj_phi = match it.run_of(key.time) {
+            Some(r) if r.frames.len() > key.spacing => match r.step_sizes.get(key.spacing - 1) {
+                Some(&p) => p,
+                None => trajectory_step_size(&tr.positions[r.frames.clone()], key.spacing),
+            },
+            _ => trajectory_step_size(&tr.positions, key.spacing),
         };
         let raw = raw_step_size(
             self.cfg.step_size,
@@ -568,17 +621,77 @@ impl SampleIndex {
     }
 }
 
+/// Kinds that `bad_trajectory = "fail"` refuses: defects, not trajectories that merely give
+/// no samples or datasets the user does not have.
+fn is_fatal(kind: ProblemKind) -> bool {
+    !matches!(
+        kind,
+        ProblemKind::TooShort | ProblemKind::Stationary | ProblemKind::MissingDataset
+    )
+}
+
+/// Mean step (m) at the processed rate, as metres per 4 Hz frame (the unit of
+/// `min_mean_step`).
+pub fn mean_step_per_4hz(step_m: f64, ds: &DatasetConfig) -> f64 {
+    step_m * ds.processed_rate_hz / 4.0
+}
+
+/// Datasets by name.
+pub type Named<'a> = Vec<(&'a str, &'a DatasetConfig)>;
+
+/// The datasets of `data` whose data folder exists under `root`, and a `missing_dataset` note
+/// for each that does not; an error naming the options that select datasets when none exists.
+pub fn present_datasets<'a>(
+    root: &Path,
+    data: &'a DataConfig,
+) -> anyhow::Result<(Named<'a>, Vec<Problem>)> {
+    let mut present = Vec::new();
+    let mut notes = Vec::new();
+    for (name, ds) in &data.datasets {
+        let folder = root.join(&ds.data_folder);
+        if folder.exists() {
+            present.push((name.as_str(), ds));
+        } else {
+            notes.push(missing_dataset(name, &folder));
+        }
+    }
+    if present.is_empty() {
+        let looked: Vec<String> = notes.iter().map(|p| p.path.display().to_string()).collect();
+        anyhow::bail!(
+            "none of the {} datasets of the data config is present under {}: no {}. The data \
+             config's [datasets.<name>] tables select the datasets (`--config` of vista-data, \
+             `data.config` of training) and paths are relative to the data root (the <root> \
+             argument, `data.root`)",
+            data.datasets.len(),
+            root.display(),
+            looked.join(", ")
+        );
+    }
+    Ok((present, notes))
+}
+
+/// The note for a dataset whose data folder is absent.
+pub fn missing_dataset(name: &str, folder: &Path) -> Problem {
+    Problem::new(
+        ProblemKind::MissingDataset,
+        folder,
+        format!("dataset '{name}' has no data folder; left out"),
+    )
+}
+
 fn too_short(t: &Trajectory, cfg: &SampleConfig, ds: &DatasetConfig) -> Problem {
+    let (s, slack) = (ds.max_spacing(), ds.end_slack_frames());
     Problem::new(
         ProblemKind::TooShort,
         &t.dir,
         format!(
-            "{} frames, one sample needs {} (context {} + horizon {} + end_slack {} + 1)",
+            "{} frames, one sample needs {} ((context {} + horizon {}) × largest spacing {} + \
+             end_slack {slack} + 1)",
             t.len(),
-            cfg.min_frames(ds.end_slack),
+            cfg.min_frames(slack, s),
             cfg.context - 1,
             cfg.horizon,
-            ds.end_slack
+            s,
         ),
     )
 }
@@ -589,7 +702,34 @@ pub fn too_short_problem(
     cfg: &SampleConfig,
     ds: &DatasetConfig,
 ) -> Option<Problem> {
-    (t.len() < cfg.min_frames(ds.end_slack)).then(|| too_short(t, cfg, ds))
+    (t.len() < cfg.min_frames(ds.end_slack_frames(), ds.max_spacing()))
+        .then(|| too_short(t, cfg, ds))
+}
+
+/// The near-stationary check (None when moving enough): mean step below `min_mean_step`.
+pub fn stationary_problem(
+    t: &Trajectory,
+    cfg: &SampleConfig,
+    ds: &DatasetConfig,
+) -> Option<Problem> {
+    let step = trajectory_step_size(&t.positions, 1);
+    let per4 = mean_step_per_4hz(step, ds);
+    (per4 < cfg.min_mean_step).then(|| {
+        Problem::new(
+            ProblemKind::Stationary,
+            &t.dir,
+            format!(
+                "mean step {step:.4} m at {} Hz ({per4:.4} m per 4 Hz frame) is below \
+                 min_mean_step = {} m: (nearly) standing still",
+                ds.processed_rate_hz, cfg.min_mean_step
+            ),
+        )
+    })
+}
+
+/// Why a loadable trajectory gives no samples (too short first), if it does not.
+pub fn unusable_problem(t: &Trajectory, cfg: &SampleConfig, ds: &DatasetConfig) -> Option<Problem> {
+    too_short_problem(t, cfg, ds).or_else(|| stationary_problem(t, cfg, ds))
 }
 
 #[cfg(test)]

@@ -1,15 +1,18 @@
 //! `vista-data stats`: per dataset the amount of data, its step sizes at every spacing of the
 //! multi-rate set, and mean speed on straight vs curved sections (the paper's supplementary
 //! analysis: Savitzky–Golay window 11 order 3, curved = curvature above the 75th percentile).
+//! Near-stationary trajectories (mean step below `min_mean_step`) are left out of every figure,
+//! as the authors leave them out of their step statistics, and counted.
 
 use std::path::Path;
 
 use rayon::prelude::*;
 use serde::Serialize;
 
-use super::config::{DataConfig, DatasetConfig};
+use super::config::{DataConfig, DatasetConfig, SampleConfig};
+use super::sample::{present_datasets, stationary_problem};
 use super::split::{self, Split};
-use super::trajectory::Trajectory;
+use super::trajectory::{Problem, Trajectory};
 use crate::geometry::{curvature, distance, percentile, savgol_path};
 
 pub const SAVGOL_WINDOW: usize = 11;
@@ -30,6 +33,11 @@ pub struct DatasetStats {
     pub trajectories: usize,
     /// Folders left out because `check` would call them bad.
     pub skipped: usize,
+    /// Loadable trajectories left out as (nearly) standing still (`min_mean_step`).
+    pub stationary: usize,
+    /// Trajectories that move backward somewhere, and their backward steps in all.
+    pub backward_trajectories: usize,
+    pub backward_steps: usize,
     pub frames: usize,
     /// frames / processed rate.
     pub hours: f64,
@@ -104,10 +112,14 @@ pub fn dataset_stats(
             .collect();
         (!v.is_empty()).then(|| v.iter().sum::<f64>() / v.len() as f64)
     };
+    let backward: Vec<usize> = trajs.iter().map(|t| t.backward_steps().len()).collect();
     DatasetStats {
         dataset: name.to_owned(),
         trajectories: trajs.len(),
         skipped,
+        stationary: 0,
+        backward_trajectories: backward.iter().filter(|&&b| b > 0).count(),
+        backward_steps: backward.iter().sum(),
         frames,
         hours: frames as f64 / ds.processed_rate_hz / 3600.0,
         processed_rate_hz: ds.processed_rate_hz,
@@ -119,10 +131,17 @@ pub fn dataset_stats(
     }
 }
 
-/// Stats of every dataset of a config over all its trajectory folders (bad ones skipped).
-pub fn collect(root: &Path, data: &DataConfig) -> anyhow::Result<Vec<DatasetStats>> {
+/// Stats of every present dataset of a config over all its trajectory folders (bad and
+/// near-stationary ones left out), with a `missing_dataset` note for each absent dataset; none
+/// present is an error.
+pub fn collect(
+    root: &Path,
+    data: &DataConfig,
+    cfg: &SampleConfig,
+) -> anyhow::Result<(Vec<DatasetStats>, Vec<Problem>)> {
+    let (present, notes) = present_datasets(root, data)?;
     let mut out = Vec::new();
-    for (name, ds) in &data.datasets {
+    for (name, ds) in present {
         let names = split::trajectory_names(root, ds, Split::All)
             .map_err(|e| anyhow::anyhow!("dataset '{name}': {e}"))?;
         let folder = root.join(&ds.data_folder);
@@ -131,10 +150,15 @@ pub fn collect(root: &Path, data: &DataConfig) -> anyhow::Result<Vec<DatasetStat
             .map(|n| Trajectory::load(&folder.join(n)))
             .collect();
         let skipped = loaded.iter().filter(|r| r.is_err()).count();
-        let trajs: Vec<Trajectory> = loaded.into_iter().filter_map(Result::ok).collect();
-        out.push(dataset_stats(name, ds, &trajs, skipped));
+        let (moving, still): (Vec<Trajectory>, Vec<Trajectory>) = loaded
+            .into_iter()
+            .filter_map(Result::ok)
+            .partition(|t| stationary_problem(t, cfg, ds).is_none());
+        let mut s = dataset_stats(name, ds, &moving, skipped);
+        s.stationary = still.len();
+        out.push(s);
     }
-    Ok(out)
+    Ok((out, notes))
 }
 
 /// The human-readable table.
@@ -172,6 +196,20 @@ pub fn table(stats: &[DatasetStats]) -> String {
             s.push_str(&format!(
                 "{:<14} ({} bad folders skipped; see `vista-data check`)\n",
                 "", d.skipped
+            ));
+        }
+        if d.stationary > 0 {
+            s.push_str(&format!(
+                "{:<14} ({} near-stationary trajectories left out: mean step below \
+                 min_mean_step; see `vista-data check`)\n",
+                "", d.stationary
+            ));
+        }
+        if d.backward_trajectories > 0 {
+            s.push_str(&format!(
+                "{:<14} ({} trajectories move backward, {} steps in all; with cut_backwards no \
+                 sample spans one)\n",
+                "", d.backward_trajectories, d.backward_steps
             ));
         }
     }

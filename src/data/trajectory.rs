@@ -4,6 +4,7 @@
 
 use std::collections::BTreeMap;
 use std::fmt;
+use std::ops::Range;
 use std::path::{Path, PathBuf};
 
 use serde::Serialize;
@@ -41,6 +42,16 @@ impl Trajectory {
         self.dir.join(format!("{frame}.{}", self.image_ext))
     }
 
+    /// Frames i whose step i−1 → i goes backward (see [`backward_steps`]).
+    pub fn backward_steps(&self) -> Vec<usize> {
+        backward_steps(&self.positions, &self.yaws)
+    }
+
+    /// The trajectory cut at its backward steps (see [`forward_runs`]).
+    pub fn forward_runs(&self) -> Vec<Range<usize>> {
+        forward_runs(&self.positions, &self.yaws)
+    }
+
     /// Read a folder, checking everything but whether the images decode (that costs a read of
     /// every image; [`check_images`] does it).
     pub fn load(dir: &Path) -> Result<Trajectory, TrajError> {
@@ -50,6 +61,40 @@ impl Trajectory {
             _ => Err(TrajError { problems }),
         }
     }
+}
+
+/// Tolerance (metres) of the backward test, the authors' `is_backwards` eps.
+pub const BACKWARD_EPS_M: f64 = 1e-5;
+
+/// Frames i (≥ 1) whose step from i−1 has a forward component, along the heading at i−1,
+/// below −1e-5 m. The authors' `is_backwards` also counts steps with a forward component under
+/// +1e-5 m, i.e. standing still; that would cut a trajectory at every repeated pose (common at
+/// 12 Hz, where poses are held between odometry messages), so standing still is left to the
+/// φ guard and `min_mean_step` instead.
+pub fn backward_steps(positions: &[[f64; 2]], yaws: &[f64]) -> Vec<usize> {
+    (1..positions.len().min(yaws.len()))
+        .filter(|&i| {
+            let (p, q, y) = (positions[i - 1], positions[i], yaws[i - 1]);
+            (q[0] - p[0]) * y.cos() + (q[1] - p[1]) * y.sin() < -BACKWARD_EPS_M
+        })
+        .collect()
+}
+
+/// Maximal runs of frames joined by non-backward steps, in order; they cover every frame once
+/// (a backward step i starts a new run at i).
+pub fn forward_runs(positions: &[[f64; 2]], yaws: &[f64]) -> Vec<Range<usize>> {
+    let n = positions.len();
+    if n == 0 {
+        return Vec::new();
+    }
+    let mut runs = Vec::new();
+    let mut start = 0;
+    for i in backward_steps(positions, yaws) {
+        runs.push(start..i);
+        start = i;
+    }
+    runs.push(start..n);
+    runs
 }
 
 /// Why a trajectory folder is unusable.
@@ -69,6 +114,10 @@ pub enum ProblemKind {
     ImageCountMismatch,
     UnreadableImage,
     TooShort,
+    /// Mean step below `min_mean_step`: a robot (nearly) standing still, whose φ is noise.
+    Stationary,
+    /// A dataset of the data config whose data folder is absent (left out, not an error).
+    MissingDataset,
     Io,
 }
 
@@ -85,6 +134,8 @@ impl ProblemKind {
             ProblemKind::ImageCountMismatch => "image_count_mismatch",
             ProblemKind::UnreadableImage => "unreadable_image",
             ProblemKind::TooShort => "too_short",
+            ProblemKind::Stationary => "stationary",
+            ProblemKind::MissingDataset => "missing_dataset",
             ProblemKind::Io => "io",
         }
     }
@@ -446,6 +497,29 @@ mod tests {
         assert!(kinds.contains(&ProblemKind::GappedNames), "{p:?}");
         assert!(kinds.contains(&ProblemKind::MissingImage), "{p:?}");
         assert!(!kinds.contains(&ProblemKind::ImageCountMismatch), "{p:?}");
+    }
+
+    #[test]
+    fn backward_steps_cut_runs_but_standing_still_does_not() {
+        use std::f64::consts::PI;
+        // Facing +x: forward 0→1→2, standing still 2→3, back 3→4 (cut), forward 4→5, sideways
+        // 5→6 (forward component 0: no cut); then facing −x: 6→7 moves −x (forward), 7→8
+        // moves +x (backward: cut).
+        let p = [
+            [0.0, 0.0],
+            [1.0, 0.0],
+            [2.0, 0.0],
+            [2.0, 0.0],
+            [1.5, 0.0],
+            [2.5, 0.0],
+            [2.5, 1.0],
+            [2.0, 1.0],
+            [2.5, 1.0],
+        ];
+        let y = [0.0, 0.0, 0.0, 0.0, 0.0, 0.0, PI, PI, PI];
+        assert_eq!(backward_steps(&p, &y), vec![4, 8]);
+        assert_eq!(forward_runs(&p, &y), vec![0..4, 4..8, 8..9]);
+        assert!(forward_runs(&[], &[]).is_empty());
     }
 
     #[test]
