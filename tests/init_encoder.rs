@@ -62,9 +62,9 @@ fn train_export_reload(variant: &str) -> (Vec<String>, VistaConfig) {
     )
     .unwrap();
     // The encoder is the folder's, tensor for tensor.
-    let (want, _) = read_safetensors(
-        &common::fixture(&format!("dinov3/init/{variant}/model.safetensors")),
-    )
+    let (want, _) = read_safetensors(&common::fixture(&format!(
+        "dinov3/init/{variant}/model.safetensors"
+    )))
     .unwrap();
     let got = model.encoder.to_tensors();
     for (k, t) in &want {
@@ -88,9 +88,16 @@ fn train_export_reload(variant: &str) -> (Vec<String>, VistaConfig) {
         .arg(&export)
         .output()
         .unwrap();
-    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
     let (reloaded, rcfg) = Vista::from_safetensors(&export, &device).unwrap();
-    assert_eq!(rcfg, cfg.model, "{variant}: the recorded config is the trained one");
+    assert_eq!(
+        rcfg, cfg.model,
+        "{variant}: the recorded config is the trained one"
+    );
 
     let b = src.batches(0, 0, 2).next().unwrap().unwrap();
     let plain = |x: burn::tensor::Tensor<5>| x.inner();
@@ -113,7 +120,10 @@ fn train_export_reload(variant: &str) -> (Vec<String>, VistaConfig) {
             worst = worst.max((x - y).abs());
         }
     }
-    assert!(worst <= 1e-5, "{variant}: reloaded outputs differ by {worst:e}");
+    assert!(
+        worst <= 1e-5,
+        "{variant}: reloaded outputs differ by {worst:e}"
+    );
     (changed.iter().map(|d| d.field.clone()).collect(), rcfg)
 }
 
@@ -125,9 +135,18 @@ fn every_variant_reloads_into_the_trained_function() {
     let (changed, cfg) = train_export_reload("heads");
     assert_eq!(
         changed,
-        ["model.encoder.num_attention_heads", "model.encoder.intermediate_size"]
+        [
+            "model.encoder.intermediate_size",
+            "model.encoder.num_attention_heads"
+        ]
     );
-    assert_eq!((cfg.encoder.num_attention_heads, cfg.encoder.intermediate_size), (4, 128));
+    assert_eq!(
+        (
+            cfg.encoder.num_attention_heads,
+            cfg.encoder.intermediate_size
+        ),
+        (4, 128)
+    );
     let (changed, cfg) = train_export_reload("rope");
     assert_eq!(changed, ["model.encoder.rope_theta"]);
     assert_eq!(cfg.encoder.rope_theta, 50.0);
@@ -154,10 +173,19 @@ fn refusing_a_mismatch_lists_every_field_before_training() {
     };
     assert!(refuse("same").is_none(), "an equal config is accepted");
     let err = refuse("heads").unwrap();
-    assert!(err.contains("model.encoder.num_attention_heads: run 2, folder 4"), "{err}");
-    assert!(err.contains("model.encoder.intermediate_size: run 64, folder 128"), "{err}");
+    assert!(
+        err.contains("model.encoder.num_attention_heads: run 2, folder 4"),
+        "{err}"
+    );
+    assert!(
+        err.contains("model.encoder.intermediate_size: run 64, folder 128"),
+        "{err}"
+    );
     let err = refuse("rope").unwrap();
-    assert!(err.contains("model.encoder.rope_theta: run 100.0, folder 50.0"), "{err}");
+    assert!(
+        err.contains("model.encoder.rope_theta: run 100.0, folder 50.0"),
+        "{err}"
+    );
     assert!(!err.contains("intermediate_size"), "{err}");
 }
 
@@ -172,7 +200,11 @@ fn an_image_size_the_folders_patches_cannot_tile_is_caught_at_start_up() {
         serde_json::from_str(&std::fs::read_to_string(from.join("config.json")).unwrap()).unwrap();
     json["patch_size"] = 24.into();
     std::fs::write(src.path().join("config.json"), json.to_string()).unwrap();
-    std::fs::copy(from.join("model.safetensors"), src.path().join("model.safetensors")).unwrap();
+    std::fs::copy(
+        from.join("model.safetensors"),
+        src.path().join("model.safetensors"),
+    )
+    .unwrap();
     let mut cfg = config(dir.path());
     let err = Trainer::init_model_from_encoder(
         &mut cfg,
@@ -203,8 +235,14 @@ fn a_checkpoint_whose_metadata_contradicts_its_tensors_is_rejected_naming_the_fi
     );
     let path = dir.path().join("lie.safetensors");
     write_safetensors(&path, &tensors, &meta, Precision::F32).unwrap();
-    let err = Vista::from_safetensors(&path, &device).err().unwrap().to_string();
-    assert!(err.contains("encoder.intermediate_size: config 128, tensors 64"), "{err}");
+    let err = Vista::from_safetensors(&path, &device)
+        .err()
+        .unwrap()
+        .to_string();
+    assert!(
+        err.contains("encoder.intermediate_size: config 128, tensors 64"),
+        "{err}"
+    );
     assert!(err.contains("num_layers: config 2, tensors 1"), "{err}");
     // The honest file loads.
     let (_, good) = model.to_safetensors_parts(&cfg);
@@ -239,5 +277,8 @@ fn a_run_that_adopted_the_folders_encoder_resumes_from_the_same_config_file() {
     user.train.max_steps = Some(2);
     let (r, notes) = Trainer::resume_with(user, &cfg.run_dir(), device, false).unwrap();
     assert_eq!(r.config.model.encoder.num_attention_heads, 4);
-    assert!(notes.iter().any(|n| n.contains("num_attention_heads")), "{notes:?}");
+    assert!(
+        notes.iter().any(|n| n.contains("num_attention_heads")),
+        "{notes:?}"
+    );
 }

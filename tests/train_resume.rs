@@ -216,7 +216,11 @@ fn a_resumed_run_keeps_the_true_best_checkpoint() {
     cfg.train.eval = true;
     cfg.train.max_steps = Some(4); // 2 steps per epoch: stop after epoch 2
     let vals: &'static [f64] = &[5.0, 3.0, 4.0];
-    let mut t = Trainer::new(cfg.clone(), Trainer::init_model(&cfg, &device), device.clone());
+    let mut t = Trainer::new(
+        cfg.clone(),
+        Trainer::init_model(&cfg, &device),
+        device.clone(),
+    );
     t.fit(&src, eval_by_epoch(vals), &mut Quiet).unwrap();
     let run = cfg.run_dir();
     assert_eq!(best_name(&run), "step-000004");
@@ -228,7 +232,11 @@ fn a_resumed_run_keeps_the_true_best_checkpoint() {
     let mut t = Trainer::resume(cfg.clone(), &run, device.clone()).unwrap();
     t.fit(&src, eval_by_epoch(vals), &mut Quiet).unwrap();
     assert_eq!(t.state.step, 6);
-    assert_eq!(best_name(&run), "step-000004", "epoch 3 (4.0) is worse than epoch 2 (3.0)");
+    assert_eq!(
+        best_name(&run),
+        "step-000004",
+        "epoch 3 (4.0) is worse than epoch 2 (3.0)"
+    );
 }
 
 /// Resume refuses a changed config, naming every field, unless told to accept it; a changed
@@ -245,7 +253,11 @@ fn resume_refuses_a_changed_config_listing_the_fields() {
     };
     let mut cfg = config(dir.path());
     cfg.train.max_steps = Some(1);
-    let mut t = Trainer::new(cfg.clone(), Trainer::init_model(&cfg, &device), device.clone());
+    let mut t = Trainer::new(
+        cfg.clone(),
+        Trainer::init_model(&cfg, &device),
+        device.clone(),
+    );
     t.fit(&src, no_eval, &mut Quiet).unwrap();
     let run = cfg.run_dir();
     drop(t);
@@ -264,7 +276,12 @@ fn resume_refuses_a_changed_config_listing_the_fields() {
         .err()
         .expect("a changed config is refused")
         .to_string();
-    for f in ["train.batch_size", "seed", "data.sample.max_goal", "--allow-config-change"] {
+    for f in [
+        "train.batch_size",
+        "seed",
+        "data.sample.max_goal",
+        "--allow-config-change",
+    ] {
         assert!(err.contains(f), "{f} missing from: {err}");
     }
     assert!(!err.contains("max_steps"), "{err}");
@@ -294,7 +311,11 @@ fn a_non_finite_gradient_norm_stops_before_the_update() {
         nan_at_sample: None,
     };
     let cfg = config(dir.path());
-    let mut t = Trainer::new(cfg.clone(), Trainer::init_model(&cfg, &device), device.clone());
+    let mut t = Trainer::new(
+        cfg.clone(),
+        Trainer::init_model(&cfg, &device),
+        device.clone(),
+    );
     let batch = src.batches(0, 0, 2).next().unwrap().unwrap();
     for bad in [f32::NAN, f32::INFINITY] {
         let (_, mut grads) = t.micro_step(&batch, 0);
@@ -304,12 +325,23 @@ fn a_non_finite_gradient_norm_stops_before_the_update() {
         let before = vista::model::weights::collect(&t.model);
         let err = t.apply_gradients(grads, 2).unwrap_err();
         assert!(
-            matches!(err, TrainError::NonFinite { what: "gradient norm", step: 0, .. }),
+            matches!(
+                err,
+                TrainError::NonFinite {
+                    what: "gradient norm",
+                    step: 0,
+                    ..
+                }
+            ),
             "{err}"
         );
         assert!(err.to_string().contains("step 0"), "{err}");
         assert_eq!(t.state.step, 0);
-        assert_eq!(vista::model::weights::collect(&t.model), before, "no update applied");
+        assert_eq!(
+            vista::model::weights::collect(&t.model),
+            before,
+            "no update applied"
+        );
     }
 }
 
@@ -326,17 +358,27 @@ fn a_frozen_encoder_has_no_gradients_and_stays_put() {
     };
     let mut cfg = config(dir.path());
     cfg.optim.freeze_encoder = true;
-    let mut t = Trainer::new(cfg.clone(), Trainer::init_model(&cfg, &device), device.clone());
+    let mut t = Trainer::new(
+        cfg.clone(),
+        Trainer::init_model(&cfg, &device),
+        device.clone(),
+    );
     let batch = src.batches(0, 0, 2).next().unwrap().unwrap();
     let (_, grads) = t.micro_step(&batch, 0);
     assert!(!grads.is_empty());
     let enc: Vec<&String> = grads.keys().filter(|k| k.starts_with("encoder.")).collect();
     assert!(enc.is_empty(), "encoder gradients computed: {enc:?}");
-    assert!(grads.contains_key("projector.conv1.weight") || grads.keys().any(|k| k.starts_with("projector.")));
+    assert!(
+        grads.contains_key("projector.conv1.weight")
+            || grads.keys().any(|k| k.starts_with("projector."))
+    );
     let norm = vista::train::optim::global_norm(&grads);
     let before = vista::model::weights::collect(&t.model.encoder);
     let (reported, _, enc_lr) = t.apply_gradients(grads, 2).unwrap();
-    assert!((reported - norm).abs() <= 1e-9 * norm.max(1.0), "{reported} vs {norm}");
+    assert!(
+        (reported - norm).abs() <= 1e-9 * norm.max(1.0),
+        "{reported} vs {norm}"
+    );
     assert!(enc_lr > 0.0);
     assert_eq!(vista::model::weights::collect(&t.model.encoder), before);
 }
@@ -348,9 +390,12 @@ fn value_clipping_clamps_every_element() {
     let mut g = vista::train::optim::GradMap::new();
     g.insert(
         "a".into(),
-        Tensor::from_data(TensorData::new(vec![-3.0f32, 0.5, 2.0, -0.25], [4]), &device),
+        Tensor::from_data(
+            TensorData::new(vec![-3.0f32, 0.5, 2.0, -0.25], [4]),
+            &device,
+        ),
     );
     vista::train::optim::clip_value(&mut g, 1.0);
-    let v = g["a"].to_data().to_vec::<f32>().unwrap();
+    let v = g["a"].to_data().try_into_vec_as::<f32>().unwrap();
     assert_eq!(v, vec![-1.0, 0.5, 1.0, -0.25]);
 }

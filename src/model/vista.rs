@@ -128,14 +128,24 @@ impl VistaConfig {
         let layers = |prefix: &str| {
             tensors
                 .keys()
-                .filter_map(|k| k.strip_prefix(prefix)?.split('.').next()?.parse::<usize>().ok())
+                .filter_map(|k| {
+                    k.strip_prefix(prefix)?
+                        .split('.')
+                        .next()?
+                        .parse::<usize>()
+                        .ok()
+                })
                 .max()
                 .map(|n| n + 1)
         };
         let e = &self.encoder;
         let d = self.d_model;
         let checks: [(&str, usize, Option<usize>); 12] = [
-            ("encoder.hidden_size", e.hidden_size, dim("encoder.embeddings.cls_token", 2)),
+            (
+                "encoder.hidden_size",
+                e.hidden_size,
+                dim("encoder.embeddings.cls_token", 2),
+            ),
             (
                 "encoder.num_register_tokens",
                 e.num_register_tokens,
@@ -146,7 +156,11 @@ impl VistaConfig {
                 e.patch_size,
                 dim("encoder.embeddings.patch_embeddings.weight", 2),
             ),
-            ("encoder.num_hidden_layers", e.num_hidden_layers, layers("encoder.layer.")),
+            (
+                "encoder.num_hidden_layers",
+                e.num_hidden_layers,
+                layers("encoder.layer."),
+            ),
             (
                 "encoder.intermediate_size",
                 e.intermediate_size,
@@ -164,7 +178,11 @@ impl VistaConfig {
                 self.ff_mult,
                 dim("decoder.layers.0.mlp.fc1.weight", 0).map(|f| f / d.max(1)),
             ),
-            ("head_hidden", self.head_hidden, dim("distance_head.fc1.weight", 0)),
+            (
+                "head_hidden",
+                self.head_hidden,
+                dim("distance_head.fc1.weight", 0),
+            ),
             (
                 "horizon",
                 self.horizon,
@@ -529,7 +547,10 @@ mod tests {
         let grads = weights::collect_grads(&m, &g);
         assert!(!grads.is_empty());
         for (k, v) in &grads {
-            assert!(v.data.iter().all(|x| x.is_finite()), "{k} has non-finite gradients");
+            assert!(
+                v.data.iter().all(|x| x.is_finite()),
+                "{k} has non-finite gradients"
+            );
         }
     }
 }

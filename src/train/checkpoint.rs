@@ -355,7 +355,10 @@ mod tests {
             let want_epoch = if stop == Stage::Renamed { 0 } else { 1 };
             assert_eq!(c.state.epoch, want_epoch, "{stop:?}");
             let best = pointer(r, "best").unwrap();
-            assert!(r.join(&best).join(STATE_FILE).is_file(), "{stop:?}: best {best}");
+            assert!(
+                r.join(&best).join(STATE_FILE).is_file(),
+                "{stop:?}: best {best}"
+            );
             if stop == Stage::Done {
                 assert_eq!(list(r).len(), 1, "the superseded folder is removed");
                 assert_eq!(step_of(&best), Some(4));

@@ -170,7 +170,11 @@ impl TrainConfig {
                 t.batch_size, t.micro_batch_size
             ));
         }
-        if self.optim.clip_grad_value.is_some_and(|v| !v.is_finite() || v <= 0.0) {
+        if self
+            .optim
+            .clip_grad_value
+            .is_some_and(|v| !v.is_finite() || v <= 0.0)
+        {
             return Err("optim.clip_grad_value must be > 0 (or absent)".into());
         }
         if self.model.context != self.data.sample.context
@@ -238,7 +242,12 @@ pub fn diff_fields<T: Serialize>(a: &T, b: &T, prefix: &str) -> Vec<FieldDiff> {
                         format!("{name}.{k}")
                     };
                     let null = Value::Null;
-                    walk(x.get(k).unwrap_or(&null), y.get(k).unwrap_or(&null), &sub, out);
+                    walk(
+                        x.get(k).unwrap_or(&null),
+                        y.get(k).unwrap_or(&null),
+                        &sub,
+                        out,
+                    );
                 }
             }
             _ if a != b => out.push(FieldDiff {

@@ -231,7 +231,11 @@ impl Trainer {
         let mut notes = vec![];
         let adopted = stored.init_encoder.is_some() && stored.init_encoder == config.init_encoder;
         if adopted {
-            let enc = diff_fields(&stored.model.encoder, &config.model.encoder, "model.encoder");
+            let enc = diff_fields(
+                &stored.model.encoder,
+                &config.model.encoder,
+                "model.encoder",
+            );
             if !enc.is_empty() {
                 notes.push(format!(
                     "model.encoder as adopted from {} at the start of the run: {}",
@@ -248,8 +252,9 @@ impl Trainer {
             .into_iter()
             .filter(|d| !RESUME_FREE_FIELDS.contains(&d.field.as_str()))
             .collect();
-        let (model, other): (Vec<_>, Vec<_>) =
-            diffs.into_iter().partition(|d| d.field.starts_with("model."));
+        let (model, other): (Vec<_>, Vec<_>) = diffs
+            .into_iter()
+            .partition(|d| d.field.starts_with("model."));
         let list = |v: &[FieldDiff]| {
             v.iter()
                 .map(|d| format!("  {}: checkpoint {}, now {}", d.field, d.left, d.right))
@@ -516,8 +521,11 @@ impl Trainer {
             }
         }
         // A final checkpoint when the run stopped mid-epoch (max_steps).
-        let latest_step = checkpoint::latest(&self.run_dir)
-            .and_then(|p| p.file_name().and_then(|n| n.to_str()).and_then(checkpoint::step_of));
+        let latest_step = checkpoint::latest(&self.run_dir).and_then(|p| {
+            p.file_name()
+                .and_then(|n| n.to_str())
+                .and_then(checkpoint::step_of)
+        });
         if latest_step != Some(self.state.step) {
             self.save()?;
         }
@@ -606,7 +614,10 @@ pub fn smoke_forward(model: &Vista, config: &TrainConfig) -> anyhow::Result<()> 
     let finite = rows
         .iter()
         .all(|(d, w)| d.is_finite() && w.iter().flatten().all(|v| v.is_finite()));
-    anyhow::ensure!(finite, "a forward pass on a zero batch gives non-finite outputs");
+    anyhow::ensure!(
+        finite,
+        "a forward pass on a zero batch gives non-finite outputs"
+    );
     Ok(())
 }
 
