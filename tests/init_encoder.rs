@@ -212,8 +212,7 @@ fn an_image_size_the_folders_patches_cannot_tile_is_caught_at_start_up() {
         EncoderConfigPolicy::Adopt,
         &Device::flex(),
     )
-    .err()
-    .expect("refused")
+    .expect_err("refused")
     .to_string();
     assert!(err.contains("image_size"), "{err}");
 }

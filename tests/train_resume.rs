@@ -185,9 +185,10 @@ fn eval_by_epoch(
             dataset: "mem".into(),
             samples: 1,
             loss: vals[(s.epoch - 1) as usize],
-            action_loss: 0.0,
+            action_loss: None,
             distance_loss: 0.0,
-            cos_sim: 0.0,
+            cos_sim: None,
+            action_samples: 0,
         }])
     }
 }
@@ -398,4 +399,48 @@ fn value_clipping_clamps_every_element() {
     vista::train::optim::clip_value(&mut g, 1.0);
     let v = g["a"].to_data().try_into_vec_as::<f32>().unwrap();
     assert_eq!(v, vec![-1.0, 0.5, 1.0, -0.25]);
+}
+
+/// The evaluation's action loss is a plain mean over labelled samples — the same at any batch
+/// size — and `None` (printed "n/a (all masked)") when no sample has a label, never a 0.
+#[test]
+fn eval_action_loss_is_over_labelled_samples_and_absent_when_all_are_masked() {
+    let _rng = BURN_RNG.lock().unwrap_or_else(|e| e.into_inner());
+    let dir = tempfile::tempdir().unwrap();
+    let device = Device::flex();
+    let src = MemSource {
+        len: 8,
+        device: device.clone(),
+        nan_at_sample: None,
+    };
+    let cfg = config(dir.path());
+    let model = Trainer::init_model(&cfg, &device);
+    let eval = |bs: usize, masked: bool| {
+        let batches = src.batches(0, 0, bs).map(move |b| {
+            b.map(|mut b| {
+                if masked {
+                    b.action_mask = b.action_mask.zeros_like();
+                }
+                b
+            })
+        });
+        vista::train::trainer::evaluate(&model, &cfg, "mem", batches, 0, 0).unwrap()
+    };
+    let (one, four) = (eval(1, false), eval(4, false));
+    assert_eq!(
+        (one.action_samples, four.action_samples),
+        (4, 4),
+        "odd positions are labelled"
+    );
+    let (a, b) = (one.action_loss.unwrap(), four.action_loss.unwrap());
+    assert!(
+        a > 0.0 && (a - b).abs() <= 1e-5 * a,
+        "batch 1: {a}, batch 4: {b}"
+    );
+    let none = eval(4, true);
+    assert_eq!(
+        (none.action_loss, none.cos_sim, none.action_samples),
+        (None, None, 0)
+    );
+    assert!(none.loss.is_finite() && none.distance_loss > 0.0);
 }

@@ -44,7 +44,7 @@ use rayon::prelude::*;
 use serde::Serialize;
 
 use crate::data::config::DatasetConfig;
-use crate::data::sample::{SampleIndex, SampleKey};
+use crate::data::sample::{mean_step_per_4hz, SampleIndex, SampleKey};
 use crate::geometry::{cross_track_error, curvature, percentile, savgol_path, to_local, Point};
 use crate::model::vista::{Vista, VistaConfig};
 use crate::nav::topomap::load_frame;
@@ -235,15 +235,29 @@ pub fn curved_subset(
     let mut candidates = 0;
     let mut points = Vec::new();
     for (i, k) in &profiles {
-        let tr = &index.trajectories()[*i].traj;
-        for t in valid_times(
-            tr.len(),
-            ds.end_slack,
-            sc.context,
-            sc.horizon,
-            max_s,
-            cfg.goal_frames,
-        ) {
+        let it = &index.trajectories()[*i];
+        let tr = &it.traj;
+        // Within the forward runs the training index uses (cut at backward motion, standing
+        // runs left out), with the end slack only at the trajectory's real end.
+        let times = it.runs.iter().flat_map(|run| {
+            let moving = mean_step_per_4hz(run.step_sizes[0], ds) >= sc.min_mean_step;
+            let slack = if run.frames.end == tr.len() {
+                ds.end_slack_frames()
+            } else {
+                0
+            };
+            let r = valid_times(
+                run.frames.len(),
+                slack,
+                sc.context,
+                sc.horizon,
+                max_s,
+                cfg.goal_frames,
+            );
+            let r = if moving { r } else { 0..0 };
+            (r.start + run.frames.start)..(r.end + run.frames.start)
+        });
+        for t in times {
             candidates += 1;
             if curved_fraction(k, t, span, threshold) >= cfg.min_curved_fraction {
                 let ks: Vec<f64> = k[t + 1..=t + span]
@@ -490,8 +504,11 @@ pub fn rows_for(
                 waypoints: sample.waypoints,
                 distance: (d / sample.phi) as f32,
                 phi: sample.phi,
-                // The goal offset in steps of s, as the training mask sees it.
-                action_mask: goal_frames <= sc.max_action_goal * s,
+                // The training rule (strict bounds on the goal offset g = goal_frames / s, and
+                // a goal away from the robot), in frames so a fractional g is handled.
+                action_mask: sc.min_action_goal * s < goal_frames
+                    && goal_frames < sc.max_action_goal * s
+                    && d > 0.0,
             })
         })
         .collect()

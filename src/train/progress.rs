@@ -38,8 +38,12 @@ impl Progress for Bar {
         if let Some(b) = &self.bar {
             b.set_prefix(m.epoch.to_string());
             b.set_message(format!(
-                "loss {:.4} (act {:.4} dist {:.3})  lr {:.2e}  {:.1} samples/s",
-                m.loss, m.action_loss, m.distance_loss, m.lr, m.samples_per_s
+                "loss {:.4} (act {} dist {:.3})  lr {:.2e}  {:.1} samples/s",
+                m.loss,
+                opt(m.action_loss, 4),
+                m.distance_loss,
+                m.lr,
+                m.samples_per_s
             ));
             b.set_position(m.step);
         }
@@ -73,9 +77,9 @@ impl Progress for Lines {
     fn step(&mut self, m: &StepMetrics) {
         if m.step.is_multiple_of(self.every) || m.step == self.total {
             println!(
-                "step {}/{} epoch {} loss {:.5} action {:.5} distance {:.4} cos {:.3} lr {:.3e} enc_lr {:.3e} grad_norm {:.3} {:.1} samples/s",
-                m.step, self.total, m.epoch, m.loss, m.action_loss, m.distance_loss, m.cos_sim,
-                m.lr, m.encoder_lr, m.grad_norm, m.samples_per_s
+                "step {}/{} epoch {} loss {:.5} action {} distance {:.4} cos {} lr {:.3e} enc_lr {:.3e} grad_norm {:.3} {:.1} samples/s",
+                m.step, self.total, m.epoch, m.loss, opt(m.action_loss, 5), m.distance_loss,
+                opt(m.cos_sim, 3), m.lr, m.encoder_lr, m.grad_norm, m.samples_per_s
             );
         }
     }
@@ -90,7 +94,22 @@ impl Progress for Lines {
 
 fn eval_line(m: &EvalMetrics) -> String {
     format!(
-        "eval epoch {} {}: {} samples, loss {:.5} action {:.5} distance {:.4} cos {:.3}",
-        m.epoch, m.dataset, m.samples, m.loss, m.action_loss, m.distance_loss, m.cos_sim
+        "eval epoch {} {}: {} samples, loss {:.5} action {} (over {} labelled) distance {:.4} cos {}",
+        m.epoch,
+        m.dataset,
+        m.samples,
+        m.loss,
+        opt(m.action_loss, 5),
+        m.action_samples,
+        m.distance_loss,
+        opt(m.cos_sim, 3)
     )
+}
+
+/// A metric that may be undefined (no labelled sample): "n/a (all masked)", never a 0.
+fn opt(v: Option<f64>, digits: usize) -> String {
+    match v {
+        Some(v) => format!("{v:.digits$}"),
+        None => "n/a (all masked)".into(),
+    }
 }

@@ -61,10 +61,14 @@ pub struct StepMetrics {
     pub step: u64,
     pub epoch: u64,
     pub loss: f64,
-    pub action_loss: f64,
+    /// The optimized (authors' masked) action loss; `None` when no sample of the step had an
+    /// action label (the loss is then 0, which must not read as a perfect prediction).
+    pub action_loss: Option<f64>,
     pub distance_loss: f64,
-    pub cos_sim: f64,
-    pub multi_cos_sim: f64,
+    pub cos_sim: Option<f64>,
+    pub multi_cos_sim: Option<f64>,
+    /// Samples of the step whose action label counts (mask = 1).
+    pub action_samples: usize,
     pub lr: f64,
     pub encoder_lr: f64,
     pub grad_norm: f64,
@@ -79,9 +83,12 @@ pub struct EvalMetrics {
     pub dataset: String,
     pub samples: usize,
     pub loss: f64,
-    pub action_loss: f64,
+    /// Mean squared action error over the samples with an action label (`action_samples` of
+    /// them); `None` when there are none.
+    pub action_loss: Option<f64>,
     pub distance_loss: f64,
-    pub cos_sim: f64,
+    pub cos_sim: Option<f64>,
+    pub action_samples: usize,
 }
 
 #[derive(Debug, thiserror::Error)]
@@ -431,7 +438,9 @@ impl Trainer {
                 let n: usize = micro.iter().map(Batch::len).sum();
                 let mut grads = GradMap::new();
                 let mut sums = [0.0f64; 5];
+                let mut labelled = 0usize;
                 for (i, b) in micro.iter().enumerate() {
+                    labelled += mask_count(&b.action_mask);
                     let (loss, g) = self.micro_step(b, i);
                     let w = b.len() as f64 / n as f64;
                     let mut g = g;
@@ -464,10 +473,11 @@ impl Trainer {
                     step: self.state.step,
                     epoch,
                     loss: sums[0],
-                    action_loss: sums[1],
+                    action_loss: (labelled > 0).then_some(sums[1]),
                     distance_loss: sums[2],
-                    cos_sim: sums[3],
-                    multi_cos_sim: sums[4],
+                    cos_sim: (labelled > 0).then_some(sums[3]),
+                    multi_cos_sim: (labelled > 0).then_some(sums[4]),
+                    action_samples: labelled,
                     lr,
                     encoder_lr: if freeze { 0.0 } else { enc_lr },
                     grad_norm,
@@ -640,8 +650,9 @@ pub fn evaluate(
     epoch: u64,
 ) -> anyhow::Result<EvalMetrics> {
     let model = model.valid();
-    let mut sums = [0.0f64; 4];
-    let mut n = 0usize;
+    // [total, distance] per sample; [action, cos] summed over labelled samples only.
+    let (mut total, mut distance, mut action, mut cos) = (0.0, 0.0, 0.0, 0.0);
+    let (mut n, mut labelled) = (0usize, 0usize);
     for b in batches {
         let b = b?;
         let history = config
@@ -656,23 +667,33 @@ pub fn evaluate(
         };
         let l = vista_loss(&out, &labels, &config.loss);
         let w = b.len() as f64;
-        for (s, t) in sums
-            .iter_mut()
-            .zip([&l.total, &l.action, &l.distance, &l.cos_sim])
-        {
-            *s += w * scalar(t);
-        }
+        let m = mask_count(&b.action_mask) as f64;
+        total += w * scalar(&l.total);
+        distance += w * scalar(&l.distance);
+        // The batch value is Σ_masked / B / (m / B + 0.01): undo the authors' batch scaling,
+        // so the dataset figure is a plain mean over labelled samples.
+        action += scalar(&l.action) * (m + 0.01 * w);
+        cos += scalar(&l.cos_sim) * (m + 0.01 * w);
         n += b.len();
+        labelled += m as usize;
     }
     let d = n.max(1) as f64;
+    let per_label = |v: f64| (labelled > 0).then(|| v / labelled as f64);
     Ok(EvalMetrics {
         step,
         epoch,
         dataset: dataset.to_string(),
         samples: n,
-        loss: sums[0] / d,
-        action_loss: sums[1] / d,
-        distance_loss: sums[2] / d,
-        cos_sim: sums[3] / d,
+        loss: total / d,
+        action_loss: per_label(action),
+        distance_loss: distance / d,
+        cos_sim: per_label(cos),
+        action_samples: labelled,
     })
+}
+
+/// Samples whose action label counts (mask values are 0 or 1).
+fn mask_count(mask: &Tensor<1>) -> usize {
+    let v = plain(mask.clone()).sum().into_scalar::<f32>();
+    v.round().max(0.0) as usize
 }
