@@ -1,7 +1,8 @@
 //! vista-rs: VISTA (scale-aware visual navigation via action history conditioning) on Burn.
 //!
 //! Data flows one way: files → samples → batches → model → loss → optimizer → checkpoint, and
-//! checkpoint → model → navigation. `rng`, `preprocess` and `geometry` are shared leaves.
+//! checkpoint → model → navigation. `rng`, `preprocess`, `geometry` and `sim` (the synthetic
+//! world, its renderer and a simulated robot) are shared leaves.
 
 pub mod backend;
 pub mod data;
@@ -11,4 +12,5 @@ pub mod model;
 pub mod nav;
 pub mod preprocess;
 pub mod rng;
+pub mod sim;
 pub mod train;

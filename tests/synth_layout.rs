@@ -5,8 +5,9 @@ use std::collections::BTreeSet;
 use std::fs;
 
 use vista::data::synth::npy_pickle::traj_data_pickle;
-use vista::data::synth::{drive, preset_specs, render, run, Planner, Preset, SynthArgs, World};
+use vista::data::synth::{preset_specs, run, Preset, SynthArgs};
 use vista::rng::SplitMix64;
+use vista::sim::{drive, render, Planner, World};
 
 fn lines(p: &std::path::Path) -> Vec<String> {
     fs::read_to_string(p)

@@ -2,8 +2,8 @@
 //! shifts the view the right way, and a pose always renders the same image.
 
 use image::RgbImage;
-use vista::data::synth::{render, Camera, Planner, Pose, World, WorldParams};
 use vista::rng::SplitMix64;
+use vista::sim::{render, Camera, Planner, Pose, World, WorldParams};
 
 fn mad(a: &RgbImage, b: &RgbImage) -> f64 {
     let s: u64 = a

@@ -5,7 +5,7 @@
 //! - [`config`]: the data config (`[datasets.<name>]`) and the sample rules ([`SampleConfig`]);
 //! - [`sample`]: labels, step size φ, and the seeded sample index the loader iterates;
 //! - [`split`], [`check`], [`stats`]: the `vista-data` subcommands' library side;
-//! - [`synth`]: a procedural world written in this same on-disk format (demo and tests).
+//! - [`synth`]: datasets of the simulated world ([`crate::sim`]) in this same on-disk format.
 //!
 //! Plain data only: nothing here knows about tensors, the model or the trainer.
 

@@ -1,15 +1,13 @@
-//! A synthetic navigation world written in the real GNM on-disk format, so training and the
-//! demo run without downloading anything: seeded room worlds ([`world`]), a ray caster that
-//! renders any pose ([`render`]), robots driving them ([`drive`]), numpy-identical pickles
-//! ([`npy_pickle`]) and the GNM folder layout ([`write`]).
+//! Synthetic datasets in the real GNM on-disk format, so training and the demo run without
+//! downloading anything: robots of [`crate::sim`] drive its seeded worlds, the renderer draws
+//! what they saw, and this module writes numpy-identical pickles ([`npy_pickle`]) in the GNM
+//! folder layout ([`write`]). The world, renderer and drives live in `sim` because the
+//! closed-loop evaluation renders the same worlds.
 //!
 //! Datasets differ in speed and recording rate the way GoStanford (~0.11 m/step),
 //! SACSoN (~0.26) and TartanDrive (~0.8) do, which is the step-size variation VISTA targets.
 
-pub mod drive;
 pub mod npy_pickle;
-pub mod render;
-pub mod world;
 pub mod write;
 
 use std::path::{Path, PathBuf};
@@ -18,9 +16,8 @@ use std::time::Instant;
 use anyhow::Context;
 use rayon::prelude::*;
 
-pub use drive::{mean_step, DriveParams, Planner};
-pub use render::{render, Camera, Pose};
-pub use world::{World, WorldParams};
+use crate::sim::drive::{self, mean_step, DriveParams, Planner};
+use crate::sim::{render, Camera, World, WorldParams};
 
 use crate::rng::SplitMix64;
 

@@ -11,8 +11,8 @@ use image::codecs::jpeg::JpegEncoder;
 use image::RgbImage;
 
 use super::npy_pickle::write_traj_data;
-use super::render::Pose;
 use crate::rng::SplitMix64;
+use crate::sim::Pose;
 
 /// One dataset's entry in `data_config.toml`.
 #[derive(Debug, Clone, PartialEq)]

@@ -195,9 +195,13 @@ impl<'w> Planner<'w> {
         self.world.centre((c % nx) as i64, (c / nx) as i64)
     }
 
-    /// Cheapest path between two cells, preferring corridor centres (cost grows near walls).
-    fn path(&self, from: usize, to: usize) -> Option<Vec<(f64, f64)>> {
+    /// Cheapest path between two cells (row-major indices), preferring corridor centres (cost
+    /// grows near walls), as the cells visited; None when `to` cannot be reached.
+    pub fn cell_path(&self, from: usize, to: usize) -> Option<Vec<usize>> {
         let (nx, ny) = self.world.grid_size();
+        if from >= nx * ny || to >= nx * ny || !self.ok[from] || !self.ok[to] {
+            return None;
+        }
         let mut dist = vec![f64::INFINITY; nx * ny];
         let mut prev = vec![usize::MAX; nx * ny];
         let mut heap = BinaryHeap::new();
@@ -228,7 +232,17 @@ impl<'w> Planner<'w> {
             cells.push(prev[*cells.last()?]);
         }
         cells.reverse();
-        Some(cells.into_iter().map(|c| self.centre(c)).collect())
+        Some(cells)
+    }
+
+    /// [`Planner::cell_path`] as cell centres in metres.
+    fn path(&self, from: usize, to: usize) -> Option<Vec<(f64, f64)>> {
+        Some(
+            self.cell_path(from, to)?
+                .into_iter()
+                .map(|c| self.centre(c))
+                .collect(),
+        )
     }
 }
 
@@ -295,48 +309,40 @@ pub fn drive(
         .context("drive: no collision-free drive in 8 attempts"))
 }
 
-fn drive_once(
-    planner: &Planner,
-    params: &DriveParams,
-    rng: &mut SplitMix64,
-) -> anyhow::Result<Vec<Pose>> {
-    let world = planner.world;
-    let sub = 10usize; // simulation steps per recorded frame
-    let dt = 1.0 / (params.rate_hz * sub as f64);
-    let free = planner.free_cells();
-    let mut cell = free[rng.below(free.len() as u64) as usize];
-    let (x0, y0) = planner.centre(cell);
-    let mut pose = Pose {
-        x: x0,
-        y: y0,
-        yaw: rng.uniform(-std::f64::consts::PI, std::f64::consts::PI),
-    };
-    let mut v = 0.0;
-    let mut frames = vec![pose];
-    let mut step = 0usize;
-    let ds = world.cell() / 4.0;
-    let win = ((params.margin.max(0.1) * 2.0) / ds).round() as usize;
-    let max_steps = params.frames * sub * 50;
-    while frames.len() < params.frames {
-        // Next leg: a goal at least a few metres away.
-        let (gx, gy) = planner.centre(cell);
-        let goal = (0..32)
-            .map(|_| free[rng.below(free.len() as u64) as usize])
-            .find(|&g| {
-                let (x, y) = planner.centre(g);
-                ((x - gx).powi(2) + (y - gy).powi(2)).sqrt() > 3.0 * params.speed.max(1.0)
-            })
-            .unwrap_or(free[rng.below(free.len() as u64) as usize]);
-        let Some(raw) = planner.path(cell, goal) else {
-            anyhow::bail!("drive: no path between free cells");
-        };
-        let mut raw = raw;
-        raw[0] = (pose.x, pose.y);
-        if raw.len() < 2 {
-            cell = goal;
-            continue;
-        }
-        let path = smooth_path(&raw, ds, win);
+/// A robot being driven and recorded: the state that persists across legs.
+struct Recorder<'p> {
+    params: &'p DriveParams,
+    pose: Pose,
+    v: f64,
+    frames: Vec<Pose>,
+    /// Simulation steps so far, and the cap that declares the robot stuck.
+    step: usize,
+    max_steps: usize,
+    /// Frames to record before stopping (`usize::MAX`: until the route ends).
+    max_frames: usize,
+}
+
+/// Simulation steps per recorded frame.
+const SUB: usize = 10;
+
+impl Recorder<'_> {
+    fn full(&self) -> bool {
+        self.frames.len() >= self.max_frames
+    }
+
+    /// Follows `path` (smoothed, spacing `ds`) by pure pursuit to its end; returns early once
+    /// `max_frames` frames are recorded.
+    fn follow(
+        &mut self,
+        world: &World,
+        path: &[(f64, f64)],
+        ds: f64,
+        rng: &mut SplitMix64,
+    ) -> anyhow::Result<()> {
+        let params = self.params;
+        let dt = 1.0 / (params.rate_hz * SUB as f64);
+        let pose = &mut self.pose;
+        let v = &mut self.v;
         let mut near = 0usize;
         let mut cruise =
             params.speed * rng.uniform(1.0 - params.speed_jitter, 1.0 + params.speed_jitter);
@@ -352,10 +358,10 @@ fn drive_once(
                 }
             }
             let remaining = (path.len() - 1 - near) as f64 * ds;
-            if remaining < ds * 1.5 && v < 0.05 {
-                break;
+            if remaining < ds * 1.5 && *v < 0.05 {
+                return Ok(());
             }
-            let look = (0.8 * v + 2.0 * world.cell()).max(0.5);
+            let look = (0.8 * *v + 2.0 * world.cell()).max(0.5);
             let ahead = (near + (look / ds).ceil() as usize).min(path.len() - 1);
             let (tx, ty) = path[ahead];
             let alpha = wrap((ty - pose.y).atan2(tx - pose.x) - pose.yaw);
@@ -378,20 +384,20 @@ fn drive_once(
                 .min((params.lat_accel / kappa.abs().max(1e-9)).sqrt())
                 .min((params.yaw_rate / kappa.abs().max(1e-9)).max(0.0))
                 .min((2.0 * params.accel * remaining).sqrt());
-            v += (v_target - v).clamp(-params.accel * dt, params.accel * dt);
-            let omega = if turning_in_place && v < 0.05 {
+            *v += (v_target - *v).clamp(-params.accel * dt, params.accel * dt);
+            let omega = if turning_in_place && *v < 0.05 {
                 params.yaw_rate * alpha.signum()
             } else {
-                (v * kappa).clamp(-params.yaw_rate, params.yaw_rate)
+                (*v * kappa).clamp(-params.yaw_rate, params.yaw_rate)
             };
             // Exact unicycle integration over dt (arc of constant v, ω).
             let yaw1 = pose.yaw + omega * dt;
             if omega.abs() > 1e-9 {
-                pose.x += v / omega * (yaw1.sin() - pose.yaw.sin());
-                pose.y -= v / omega * (yaw1.cos() - pose.yaw.cos());
+                pose.x += *v / omega * (yaw1.sin() - pose.yaw.sin());
+                pose.y -= *v / omega * (yaw1.cos() - pose.yaw.cos());
             } else {
-                pose.x += v * dt * pose.yaw.cos();
-                pose.y += v * dt * pose.yaw.sin();
+                pose.x += *v * dt * pose.yaw.cos();
+                pose.y += *v * dt * pose.yaw.sin();
             }
             pose.yaw = wrap(yaw1);
             let c = world.clearance(pose.x, pose.y, params.radius * 2.0);
@@ -401,14 +407,71 @@ fn drive_once(
                 pose.x,
                 pose.y
             );
-            step += 1;
-            anyhow::ensure!(step < max_steps, "drive: robot is stuck");
-            if step.is_multiple_of(sub) {
-                frames.push(pose);
-                if frames.len() == params.frames {
-                    return Ok(frames);
+            self.step += 1;
+            anyhow::ensure!(self.step < self.max_steps, "drive: robot is stuck");
+            if self.step.is_multiple_of(SUB) {
+                self.frames.push(*pose);
+                if self.frames.len() >= self.max_frames {
+                    return Ok(());
                 }
             }
+        }
+    }
+}
+
+/// The smoothing window (in path samples of `ds`) a robot with this margin drives on.
+fn smoothing(world: &World, params: &DriveParams) -> (f64, usize) {
+    let ds = world.cell() / 4.0;
+    (ds, ((params.margin.max(0.1) * 2.0) / ds).round() as usize)
+}
+
+fn drive_once(
+    planner: &Planner,
+    params: &DriveParams,
+    rng: &mut SplitMix64,
+) -> anyhow::Result<Vec<Pose>> {
+    let world = planner.world;
+    let free = planner.free_cells();
+    let mut cell = free[rng.below(free.len() as u64) as usize];
+    let (x0, y0) = planner.centre(cell);
+    let pose = Pose {
+        x: x0,
+        y: y0,
+        yaw: rng.uniform(-std::f64::consts::PI, std::f64::consts::PI),
+    };
+    let mut rec = Recorder {
+        params,
+        pose,
+        v: 0.0,
+        frames: vec![pose],
+        step: 0,
+        max_steps: params.frames * SUB * 50,
+        max_frames: params.frames,
+    };
+    let (ds, win) = smoothing(world, params);
+    while !rec.full() {
+        // Next leg: a goal at least a few metres away.
+        let (gx, gy) = planner.centre(cell);
+        let goal = (0..32)
+            .map(|_| free[rng.below(free.len() as u64) as usize])
+            .find(|&g| {
+                let (x, y) = planner.centre(g);
+                ((x - gx).powi(2) + (y - gy).powi(2)).sqrt() > 3.0 * params.speed.max(1.0)
+            })
+            .unwrap_or(free[rng.below(free.len() as u64) as usize]);
+        let Some(raw) = planner.path(cell, goal) else {
+            anyhow::bail!("drive: no path between free cells");
+        };
+        let mut raw = raw;
+        raw[0] = (rec.pose.x, rec.pose.y);
+        if raw.len() < 2 {
+            cell = goal;
+            continue;
+        }
+        let path = smooth_path(&raw, ds, win);
+        rec.follow(world, &path, ds, rng)?;
+        if rec.full() {
+            return Ok(rec.frames);
         }
         cell = goal;
         // A stop at the goal: hold the pose for some recorded frames.
@@ -416,15 +479,88 @@ fn drive_once(
             let secs = rng.uniform(params.stop_secs.0, params.stop_secs.1);
             let n = (secs * params.rate_hz).round() as usize;
             for _ in 0..n {
-                step += sub;
-                frames.push(pose);
-                if frames.len() == params.frames {
-                    return Ok(frames);
+                rec.step += SUB;
+                rec.frames.push(rec.pose);
+                if rec.full() {
+                    return Ok(rec.frames);
                 }
             }
         }
     }
-    Ok(frames)
+    Ok(rec.frames)
+}
+
+/// Drives one recorded route from `start` through the points `via` (metres) in order, the last
+/// being the destination, along the planner's clearance-seeking path smoothed into one curve
+/// (no stop at intermediate points). Records a frame every `1 / rate_hz` s until the robot has
+/// stopped at the end; `params.frames` is ignored. This is how a user records a topological map:
+/// one teleoperated drive along the route. Uses `rng` only through the speed jitter and changes
+/// of `params` (none when `speed_jitter` is 0).
+pub fn drive_route(
+    planner: &Planner,
+    params: &DriveParams,
+    start: Pose,
+    via: &[(f64, f64)],
+    rng: &mut SplitMix64,
+) -> anyhow::Result<Vec<Pose>> {
+    params.validate()?;
+    anyhow::ensure!(
+        !via.is_empty(),
+        "drive: a route needs at least one point to drive to"
+    );
+    let world = planner.world;
+    let cell_at = |x: f64, y: f64, what: &str| -> anyhow::Result<usize> {
+        let (i, j) = world.cell_of(x, y);
+        let (nx, ny) = world.grid_size();
+        anyhow::ensure!(
+            i >= 0 && j >= 0 && (i as usize) < nx && (j as usize) < ny,
+            "drive: {what} ({x:.2}, {y:.2}) is outside the world"
+        );
+        let c = j as usize * nx + i as usize;
+        anyhow::ensure!(
+            planner.ok[c],
+            "drive: {what} ({x:.2}, {y:.2}) is not in the open area where the robot keeps {:.2} m from walls",
+            planner.need
+        );
+        Ok(c)
+    };
+    let mut cell = cell_at(start.x, start.y, "route start")?;
+    let mut raw: Vec<(f64, f64)> = vec![(start.x, start.y)];
+    for (k, &(x, y)) in via.iter().enumerate() {
+        let goal = cell_at(x, y, &format!("route point {k}"))?;
+        let leg = planner
+            .path(cell, goal)
+            .ok_or_else(|| anyhow::anyhow!("drive: no path to route point {k} ({x:.2}, {y:.2})"))?;
+        // The leg's first cell centre is where the previous leg ended; the exact points replace
+        // the last cell centre.
+        raw.extend(leg.into_iter().skip(1));
+        if raw.len() > 1 {
+            raw.pop();
+        }
+        raw.push((x, y));
+        cell = goal;
+    }
+    raw.dedup();
+    anyhow::ensure!(raw.len() >= 2, "drive: the route has no length");
+    let (ds, win) = smoothing(world, params);
+    let path = smooth_path(&raw, ds, win);
+    let length = path.len() as f64 * ds;
+    let mut rec = Recorder {
+        params,
+        pose: start,
+        v: 0.0,
+        frames: vec![start],
+        step: 0,
+        // Generous: ten times the cruise time plus a minute of turning.
+        max_steps: ((10.0 * length / params.speed + 60.0) * params.rate_hz * SUB as f64) as usize,
+        max_frames: usize::MAX,
+    };
+    rec.follow(world, &path, ds, rng)?;
+    // The final pose, if the robot moved since the last recorded frame.
+    if rec.frames.last() != Some(&rec.pose) {
+        rec.frames.push(rec.pose);
+    }
+    Ok(rec.frames)
 }
 
 /// Mean distance between consecutive recorded positions (metres per frame).
@@ -442,7 +578,7 @@ pub fn mean_step(poses: &[Pose]) -> f64 {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::data::synth::world::WorldParams;
+    use crate::sim::world::WorldParams;
 
     #[test]
     fn smoothing_keeps_endpoints_and_spacing() {

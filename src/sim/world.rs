@@ -141,6 +141,8 @@ pub struct World {
     pub(crate) fog: f64,
     pub(crate) floor_tile: f64,
     pub(crate) seed: u64,
+    /// The doorway cells of each dividing wall (free cells), in generation order.
+    pub(crate) doors: Vec<Vec<(usize, usize)>>,
 }
 
 fn random_colour(rng: &mut SplitMix64, lo: f64, hi: f64) -> [f64; 3] {
@@ -201,6 +203,7 @@ struct Builder<'a> {
     room: Vec<u16>,
     materials: Vec<Material>,
     rooms: Vec<(usize, usize, usize, usize)>,
+    doors: Vec<Vec<(usize, usize)>>,
 }
 
 impl Builder<'_> {
@@ -260,6 +263,11 @@ impl Builder<'_> {
         let door_at = len_lo + rng.below((len - door + 1) as u64) as usize;
         let mat = self.materials.len() as u16 + 1;
         self.materials.push(random_material(rng));
+        self.doors.push(
+            (door_at..door_at + door)
+                .map(|t| if vertical { (c, t) } else { (t, c) })
+                .collect(),
+        );
         for t in len_lo..len_hi {
             if t >= door_at && t < door_at + door {
                 continue;
@@ -328,6 +336,7 @@ impl World {
             room: vec![0; nx * ny],
             materials: vec![random_material(&mut rng)],
             rooms: Vec::new(),
+            doors: Vec::new(),
         };
         // Outer wall (material 0).
         for i in 0..nx {
@@ -356,6 +365,7 @@ impl World {
             fog: params.fog,
             floor_tile: params.floor_tile,
             seed: mix64(seed ^ 0x5EED),
+            doors: b.doors,
         })
     }
 
@@ -366,13 +376,8 @@ impl World {
         let ny = rows.len();
         anyhow::ensure!(ny >= 1, "world map: no rows");
         let nx = rows[0].chars().count();
-        let mut p = params.clone();
-        p.nx = nx.max(3);
-        p.ny = ny.max(3);
-        p.validate()?;
-        let mut rng = SplitMix64::named(seed, "synth/world");
-        let mut grid = vec![0u16; nx * ny];
-        let mut materials = Vec::new();
+        let mut walls = vec![None; nx * ny];
+        let mut next = 0u32;
         for (r, row) in rows.iter().enumerate() {
             anyhow::ensure!(
                 row.chars().count() == nx,
@@ -381,31 +386,118 @@ impl World {
             );
             let j = ny - 1 - r;
             for (i, ch) in row.chars().enumerate() {
-                grid[j * nx + i] = match ch {
+                walls[j * nx + i] = match ch {
                     '#' => {
                         // One material per wall cell: every face looks different.
-                        materials.push(random_material(&mut rng));
-                        materials.len() as u16
+                        next += 1;
+                        Some(next)
                     }
-                    '.' => 0,
+                    '.' => None,
                     other => anyhow::bail!("world map: unknown cell {other:?} at row {r}"),
                 };
             }
         }
+        World::from_walls(nx, ny, &walls, &vec![0; nx * ny], params, seed)
+    }
+
+    /// A world from a wall grid (row-major from `j = 0`, the bottom): `walls[k]` is the wall
+    /// segment a cell belongs to (one material per distinct segment) or `None` for floor, and
+    /// `rooms[k]` picks the floor colour. Materials are drawn in the order segments first appear
+    /// scanning from the top row down, then one floor colour per room, so [`World::from_ascii`]
+    /// (one segment per cell) keeps its textures. `params` gives the cell size and the look.
+    pub fn from_walls(
+        nx: usize,
+        ny: usize,
+        walls: &[Option<u32>],
+        rooms: &[u16],
+        params: &WorldParams,
+        seed: u64,
+    ) -> anyhow::Result<World> {
+        let mut p = params.clone();
+        p.nx = nx.max(3);
+        p.ny = ny.max(3);
+        p.validate()?;
+        anyhow::ensure!(
+            walls.len() == nx * ny && rooms.len() == nx * ny,
+            "world grid: {} wall and {} room cells for {nx}×{ny}",
+            walls.len(),
+            rooms.len()
+        );
+        let mut rng = SplitMix64::named(seed, "synth/world");
+        let mut grid = vec![0u16; nx * ny];
+        let mut materials = Vec::new();
+        let mut ids: std::collections::HashMap<u32, u16> = std::collections::HashMap::new();
+        for j in (0..ny).rev() {
+            for i in 0..nx {
+                let k = j * nx + i;
+                if let Some(seg) = walls[k] {
+                    let id = match ids.get(&seg) {
+                        Some(&id) => id,
+                        None => {
+                            anyhow::ensure!(
+                                materials.len() < u16::MAX as usize - 1,
+                                "world grid: too many wall segments"
+                            );
+                            materials.push(random_material(&mut rng));
+                            let id = materials.len() as u16;
+                            ids.insert(seg, id);
+                            id
+                        }
+                    };
+                    grid[k] = id;
+                }
+            }
+        }
+        let n_rooms = rooms.iter().copied().max().unwrap_or(0) as usize + 1;
+        let floors = (0..n_rooms)
+            .map(|_| random_colour(&mut rng, 0.35, 0.75))
+            .collect();
         Ok(World {
             nx,
             ny,
             cell: p.cell,
             grid,
-            room: vec![0; nx * ny],
+            room: rooms.to_vec(),
             materials,
-            floors: vec![random_colour(&mut rng, 0.35, 0.75)],
+            floors,
             wall_height: p.wall_height,
             eye_height: p.eye_height,
             fog: p.fog,
             floor_tile: p.floor_tile,
             seed: mix64(seed ^ 0x5EED),
+            doors: Vec::new(),
         })
+    }
+
+    /// The doorway cells of each dividing wall of a generated world (empty for hand-made ones).
+    pub fn doors(&self) -> &[Vec<(usize, usize)>] {
+        &self.doors
+    }
+
+    /// Adds a wall material (e.g. for a door that closes) and returns its id for
+    /// [`World::set_cell`].
+    pub fn add_material(&mut self, m: Material) -> u16 {
+        self.materials.push(m);
+        self.materials.len() as u16
+    }
+
+    /// Makes cell (i, j) a wall of material `id` (from [`World::add_material`] or an existing
+    /// one), or floor with `None`: how a door closes and reopens.
+    pub fn set_cell(&mut self, i: usize, j: usize, id: Option<u16>) -> anyhow::Result<()> {
+        anyhow::ensure!(
+            i < self.nx && j < self.ny,
+            "world: cell ({i}, {j}) is outside the {}×{} grid",
+            self.nx,
+            self.ny
+        );
+        if let Some(id) = id {
+            anyhow::ensure!(
+                id >= 1 && (id as usize) <= self.materials.len(),
+                "world: no material {id}"
+            );
+        }
+        self.grid[j * self.nx + i] = id.unwrap_or(0);
+        Ok(())
     }
 
     /// Grid size in cells.
