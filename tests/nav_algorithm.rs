@@ -565,7 +565,7 @@ fn controller_by_hand() {
     );
 }
 
-/// The navigator's command is the controller applied to the metric waypoint.
+/// The navigator's command is the controller applied to one step of the metric waypoint.
 #[test]
 fn decision_velocity_uses_metric_waypoint() {
     struct Fixed;
@@ -599,8 +599,78 @@ fn decision_velocity_uses_metric_waypoint() {
         "{:?}",
         d.waypoint
     );
-    assert!((d.velocity.v - 0.32).abs() < 1e-5);
+    // The command is one step of it, waypoint 1 / 2 (same angle, half the distance).
+    assert!((d.velocity.v - 0.16).abs() < 1e-5);
     assert!((d.velocity.omega - 0.124_354_99 / 0.25).abs() < 1e-5);
+    let mut whole = Navigator::new(
+        Fixed,
+        NavConfig {
+            one_step_waypoint: false,
+            ..NavConfig::default()
+        },
+    )
+    .unwrap();
+    let StepOutcome::Navigate(d) = whole.step(img(), Pose2::default()).unwrap() else {
+        panic!("k = 1 navigates on the first frame");
+    };
+    assert!((d.velocity.v - 0.32).abs() < 1e-5);
     // n ← 2, the last node of the 3-node map: the goal.
     assert!(d.reached_goal);
+}
+
+/// A looped route: at the last node the navigator goes back to node 0 and keeps its context
+/// (no new warm-up); the goal is reported again one lap later.
+#[test]
+fn wrap_to_start_keeps_the_context() {
+    // Nodes at 0, 10, 20, 30 dm (goal 3); the robot drives 0 → 20 dm twice (frame ids go on).
+    let lap: Vec<f32> = vec![0.0, 5.0, 10.0, 15.0, 20.0];
+    let robot: Vec<f32> = lap.iter().chain(&lap).copied().collect();
+    let cfg = NavConfig {
+        close_threshold: 0.5,
+        ..NavConfig::default()
+    };
+    let nodes = vec![0.0, 10.0, 20.0, 30.0];
+    let mut nav = Navigator::new(Scripted::new(nodes, robot.clone(), 2), cfg).unwrap();
+    let mut goals = vec![];
+    let mut closest = vec![];
+    for (f, &dm) in robot.iter().enumerate() {
+        match nav.step(img(), pose_at_dm(dm)).unwrap() {
+            StepOutcome::Warmup { .. } => assert_eq!(f, 0, "only the first frame warms up"),
+            StepOutcome::Navigate(d) => {
+                closest.push(nav.closest_node());
+                if d.reached_goal {
+                    goals.push(f);
+                    nav.wrap_to_start();
+                    assert_eq!(nav.closest_node(), 0);
+                    assert!(!nav.reached_goal());
+                }
+            }
+        }
+    }
+    // By hand (window 0..=3 throughout): 5 dm → n 0; 10 dm reaches node 1 → 2; 15 dm → 1;
+    // 20 dm reaches node 2 → 3 = goal, wrap to 0; 0 dm reaches node 0 → 1; then as lap one.
+    assert_eq!(closest, vec![0, 2, 1, 3, 1, 0, 2, 1, 3]);
+    assert_eq!(goals, vec![4, 9]);
+    // Every step after the first saw a full context of 2 frames.
+    assert!(nav
+        .predictor()
+        .calls
+        .iter()
+        .all(|(_, c)| c.frames.len() == 2));
+
+    // set_config: a new speed and rate for the next run resets to node 0 with a new φ.
+    nav.set_config(NavConfig {
+        max_linear_velocity: 0.2,
+        control_rate: 2.0,
+        ..NavConfig::default()
+    })
+    .unwrap();
+    assert_eq!(nav.closest_node(), 0);
+    assert!((nav.config().step_size() - 0.1).abs() < 1e-7);
+    assert!(nav
+        .set_config(NavConfig {
+            goal_node: 7,
+            ..NavConfig::default()
+        })
+        .is_err());
 }

@@ -204,10 +204,11 @@ fn replay_logs_every_frame_with_the_navigators_decisions() {
     assert_eq!(recs[3].subgoal_node, Some(2));
     assert_eq!(recs[3].window, Some([0, 3]));
     assert_eq!(recs[3].pose, [0.6, 0.3, 0.0]);
-    // Waypoint 1 of [0.5, 0]: 0.05 m ahead at φ = 0.1 → v = 0.05 / 0.25 s = 0.2 m/s.
+    // Waypoint 1 of [0.5, 0]: 0.05 m ahead at φ = 0.1; one step of it, 0.025 m, in 0.25 s
+    // → v = 0.1 m/s.
     let wp = recs[3].waypoint.unwrap();
     assert!((wp[0] - 0.05).abs() < 1e-6 && wp[1] == 0.0);
-    assert!((recs[3].v - 0.2).abs() < 1e-6 && recs[3].omega == 0.0);
+    assert!((recs[3].v - 0.1).abs() < 1e-6 && recs[3].omega == 0.0);
     assert!(recs[6].reached_goal && !recs[5].reached_goal);
     for r in &recs[7..] {
         assert!(r.reached_goal && r.v == 0.0 && r.waypoint.is_none() && r.closest_node == 3);

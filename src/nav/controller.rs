@@ -1,6 +1,11 @@
 //! Waypoint → velocity command, the law the ViNT family deploys with (`pd_controller.py`):
 //! reach the waypoint in one control period, v = dx/Δt and ω = atan2(dy, dx)/Δt, then clip.
 //!
+//! atan2 where the authors write `np.arctan(dy / dx)`: the two agree for every waypoint ahead of
+//! the robot (dx > 0), which is all a forward-driving policy publishes. For a waypoint behind
+//! (dx < 0) arctan folds the angle into (−π/2, π/2) and turns the robot away from it, and dx = 0
+//! divides by zero; atan2 turns towards it (v is clipped to 0, so the robot turns in place).
+//!
 //! Conventions (ROS REP 103, the training data's robot frame): x forward, y left, ω > 0 turns
 //! counter-clockwise (towards +y).
 

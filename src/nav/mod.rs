@@ -46,6 +46,11 @@ pub struct NavConfig {
     pub max_angular_velocity: f32,
     /// f_ctrl, Hz: one Algorithm-1 step (and one context frame) per control period.
     pub control_rate: f32,
+    /// Command one step's displacement: the controller gets the published waypoint w divided by
+    /// (w + 1), as the authors' VISTA deployment does (`chosen_traj[w] / (w + 1)`), so a robot
+    /// whose model predicts steps of φ_deploy moves one step per period instead of saturating at
+    /// v_max. false: ViNT's `navigate.py`, which commands the waypoint itself.
+    pub one_step_waypoint: bool,
 }
 
 impl Default for NavConfig {
@@ -58,6 +63,7 @@ impl Default for NavConfig {
             max_linear_velocity: 0.4,
             max_angular_velocity: 1.2,
             control_rate: 4.0,
+            one_step_waypoint: true,
         }
     }
 }

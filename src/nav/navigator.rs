@@ -161,6 +161,8 @@ pub struct Decision {
     pub waypoint_normalized: [f32; 4],
     /// The same in metres (xy × φ_deploy), robot frame.
     pub waypoint: [f32; 4],
+    /// The controller's command for it: of `waypoint / (w + 1)` under
+    /// [`NavConfig::one_step_waypoint`], else of `waypoint`.
     pub velocity: Velocity,
     /// n = g after this step.
     pub reached_goal: bool,
@@ -246,6 +248,24 @@ impl<P: Predictor> Navigator<P> {
         self.reached = false;
     }
 
+    /// New deployment parameters (another speed or control rate) for the next run on the same
+    /// map: validated, goal resolved again, then [`Navigator::reset`].
+    pub fn set_config(&mut self, config: NavConfig) -> Result<()> {
+        config.validate()?;
+        self.goal = config.resolve_goal(self.predictor.num_nodes())?;
+        self.config = config;
+        self.reset();
+        Ok(())
+    }
+
+    /// Continues a looped route: the closest-node belief goes back to node 0 and the goal flag is
+    /// cleared, keeping the observation context (no new warm-up), so a map recorded over one
+    /// lap of a loop can be driven again from where the last lap ended.
+    pub fn wrap_to_start(&mut self) {
+        self.closest = 0;
+        self.reached = false;
+    }
+
     /// One control step: append the newest frame and its odometry pose to the context and, once
     /// k frames are there, run Algorithm 1 once.
     pub fn step(&mut self, image: Arc<[f32]>, pose: Pose2) -> Result<StepOutcome> {
@@ -307,7 +327,18 @@ impl<P: Predictor> Navigator<P> {
             );
         };
         let waypoint = [wn[0] * phi, wn[1] * phi, wn[2], wn[3]];
-        let velocity = velocity_command(waypoint, &self.config);
+        let command = if self.config.one_step_waypoint {
+            let steps = (w + 1) as f32;
+            [
+                waypoint[0] / steps,
+                waypoint[1] / steps,
+                waypoint[2],
+                waypoint[3],
+            ]
+        } else {
+            waypoint
+        };
+        let velocity = velocity_command(command, &self.config);
 
         let previous_closest = self.closest;
         self.closest = subgoal.closest_node;

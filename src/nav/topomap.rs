@@ -26,13 +26,23 @@ pub const TOPOMAP_META: &str = "topomap.json";
 /// (centre crop to the loader's default 4:3, antialiased resize, ImageNet normalization), so map
 /// nodes, replayed frames and evaluation samples look like training frames.
 pub fn load_frame(path: &Path, size: [usize; 2]) -> Result<Vec<f32>> {
-    use crate::data::frames::{decode_file, frame_from_image, FrameSpec};
+    let img = crate::data::frames::decode_file(path)?;
+    prepare_frame(&img, size, path)
+}
+
+/// [`load_frame`]'s preparation of an image already in memory (a simulated camera frame);
+/// `origin` names it in errors.
+pub fn prepare_frame(
+    img: &image::DynamicImage,
+    size: [usize; 2],
+    origin: &Path,
+) -> Result<Vec<f32>> {
+    use crate::data::frames::{frame_from_image, FrameSpec};
     let spec = FrameSpec {
         size,
         crop_aspect: crate::data::loader::LoaderConfig::default().crop_aspect,
     };
-    let img = decode_file(path)?;
-    let mut frame = frame_from_image(&img, crate::data::config::ImageKind::Rgb, &spec, path)?;
+    let mut frame = frame_from_image(img, crate::data::config::ImageKind::Rgb, &spec, origin)?;
     crate::preprocess::normalize(&mut frame);
     Ok(frame)
 }
