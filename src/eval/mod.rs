@@ -3,10 +3,13 @@
 //! - [`scale_consistency`]: the paper's Table 1 row (prediction losses at spacing 3, cross-track
 //!   error between metric trajectories predicted under spacings 1–4) on the curved subset of a
 //!   dataset's test split;
-//! - [`plot`]: its Figure 2 (one sample's metric trajectories per spacing) as a PNG.
+//! - [`plot`]: its Figure 2 (one sample's metric trajectories per spacing) as a PNG;
+//! - [`closed_loop`]: the deployment experiments (step-size cells, rooms, loop, closed door) in
+//!   the simulated world, with the paper's success / collision / path length / PTN metrics.
 //!
 //! Evaluation needs a checkpoint, the model and the data; never the trainer.
 
+pub mod closed_loop;
 pub mod plot;
 pub mod scale_consistency;
 
