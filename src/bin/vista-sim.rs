@@ -1,0 +1,324 @@
+//! `vista-sim`: the paper's deployment experiments in closed loop in the simulated world.
+//!
+//! `vista-sim --checkpoint vista=runs/sim_vista/model.safetensors --scenario sharp_turn --trials 3`
+//! builds the scenario's world and its topological map (one recorded drive, a node every 0.5 m,
+//! written as `vista-navigate --topomap-from` writes it) under `--out`, drives every contender in
+//! the paper's cells A–E (`--grid` for all of {4, 2, 1} Hz × {0.4, 0.2, 0.1} m/s), prints the
+//! tables (success / collision per cell, outcomes, path length, PTN), and writes
+//! `<out>/results.json` and one `<out>/<scenario>.png` per scenario. `--oracle` (and
+//! `--misjudged F`) add the ground-truth predictors that check the harness itself.
+
+use std::io::IsTerminal;
+use std::path::PathBuf;
+use std::process::ExitCode;
+
+use anyhow::{bail, Context, Result};
+use clap::Parser;
+use indicatif::{ProgressBar, ProgressStyle};
+
+use vista::backend::Backend;
+use vista::eval::closed_loop::bench::{
+    run_contender, Contender, ContenderKind, ContenderRun, ScenarioReport,
+};
+use vista::eval::closed_loop::figure::{write_figure, Series};
+use vista::eval::closed_loop::{build_map, Cell, TrialOptions};
+use vista::nav::NavConfig;
+use vista::sim::{Camera, Noise, RobotParams, Scenario, ScenarioKind};
+
+#[derive(Parser)]
+#[command(
+    name = "vista-sim",
+    about = "Closed-loop navigation benchmark in the simulated world (the paper's deployment experiments)"
+)]
+struct Cli {
+    /// A model to drive: NAME=PATH or PATH (an exported model.safetensors); repeatable.
+    #[arg(long)]
+    checkpoint: Vec<String>,
+    /// Also drive the ground-truth predictor (checks the harness; needs no model).
+    #[arg(long)]
+    oracle: bool,
+    /// Also drive the ground-truth route at F × the deploy step (e.g. 3 or 0.333); repeatable.
+    #[arg(long)]
+    misjudged: Vec<f64>,
+    /// sharp_turn, rooms, loop, door_closed, or all; repeatable.
+    #[arg(long, required = true)]
+    scenario: Vec<String>,
+    /// World seed of the scenarios (evaluation worlds: keep them out of training).
+    #[arg(long, default_value_t = 0)]
+    seed: u64,
+    /// Trials per cell; each starts from a seeded jitter of the start pose.
+    #[arg(long, default_value_t = 3)]
+    trials: usize,
+    /// Cells to run by name (A–E, or grid names like v0.2f2); default the paper's A–E.
+    #[arg(long, value_delimiter = ',')]
+    cells: Vec<String>,
+    /// Run the full 3 × 3 grid of rates {4, 2, 1} Hz and speeds {0.4, 0.2, 0.1} m/s.
+    #[arg(long, conflicts_with = "cells")]
+    grid: bool,
+    /// Output folder: maps, results.json, one PNG per scenario.
+    #[arg(long, default_value = "sim_out")]
+    out: PathBuf,
+    #[arg(long, default_value = "flex")]
+    backend: Backend,
+    /// Deployment parameters (TOML, fields of NavConfig: radius, close_threshold, waypoint_index,
+    /// max_angular_velocity, one_step_waypoint); v_max and f_ctrl come from the cells.
+    #[arg(long)]
+    nav_config: Option<PathBuf>,
+    /// Camera image size (the training data's: 160×120).
+    #[arg(long, default_value_t = 160)]
+    width: u32,
+    #[arg(long, default_value_t = 120)]
+    height: u32,
+    /// A map node every M metres of the recorded drive.
+    #[arg(long, default_value_t = 0.5)]
+    every_meters: f64,
+    /// Success radius around the goal, metres (the paper's 2 m).
+    #[arg(long, default_value_t = 2.0)]
+    success_radius: f64,
+    /// Timeout = F × reference length / v_max.
+    #[arg(long, default_value_t = 3.0)]
+    timeout_factor: f64,
+    /// Robot radius, metres.
+    #[arg(long, default_value_t = 0.2)]
+    robot_radius: f64,
+    /// Relative odometry error per control period (linear and angular), e.g. 0.05.
+    #[arg(long, default_value_t = 0.0)]
+    odometry_noise: f64,
+    /// Relative actuation error per control period (linear and angular).
+    #[arg(long, default_value_t = 0.0)]
+    actuation_noise: f64,
+    /// Actuation latency, seconds.
+    #[arg(long, default_value_t = 0.0)]
+    latency: f64,
+    /// Feed rendered pixels instead of JPEG-compressed frames (the map and training data are JPEG).
+    #[arg(long)]
+    raw_frames: bool,
+}
+
+fn cells(cli: &Cli) -> Result<Vec<Cell>> {
+    if cli.grid {
+        return Ok(Cell::grid());
+    }
+    if cli.cells.is_empty() {
+        return Ok(Cell::paper());
+    }
+    let known = Cell::grid();
+    cli.cells
+        .iter()
+        .map(|n| {
+            known
+                .iter()
+                .find(|c| c.name == *n)
+                .cloned()
+                .with_context(|| {
+                    format!(
+                        "--cells: unknown cell {n:?} (known: {})",
+                        known
+                            .iter()
+                            .map(|c| c.name.as_str())
+                            .collect::<Vec<_>>()
+                            .join(", ")
+                    )
+                })
+        })
+        .collect()
+}
+
+fn scenarios(cli: &Cli) -> Result<Vec<ScenarioKind>> {
+    let mut out = vec![];
+    for s in &cli.scenario {
+        if s == "all" {
+            out.extend(ScenarioKind::ALL);
+        } else {
+            out.push(
+                s.parse()
+                    .map_err(|e: String| anyhow::anyhow!("--scenario: {e}"))?,
+            );
+        }
+    }
+    out.dedup();
+    Ok(out)
+}
+
+fn options(cli: &Cli) -> Result<TrialOptions> {
+    let nav = match &cli.nav_config {
+        Some(p) => {
+            let text =
+                std::fs::read_to_string(p).with_context(|| format!("reading {}", p.display()))?;
+            toml::from_str::<NavConfig>(&text).with_context(|| format!("{}", p.display()))?
+        }
+        None => NavConfig::default(),
+    };
+    let noise = |v: f64| Noise {
+        linear: v,
+        angular: v,
+    };
+    let opts = TrialOptions {
+        nav,
+        robot: RobotParams {
+            radius: cli.robot_radius,
+            actuation_noise: noise(cli.actuation_noise),
+            odometry_noise: noise(cli.odometry_noise),
+            latency_s: cli.latency,
+            ..RobotParams::default()
+        },
+        camera: Camera {
+            width: cli.width,
+            height: cli.height,
+            ..Camera::demo()
+        },
+        jpeg_quality: (!cli.raw_frames).then_some(90),
+        success_radius_m: cli.success_radius,
+        timeout_factor: cli.timeout_factor,
+        ..TrialOptions::default()
+    };
+    opts.validate()?;
+    Ok(opts)
+}
+
+fn run(cli: Cli) -> Result<()> {
+    let mut contenders: Vec<Contender> = cli
+        .checkpoint
+        .iter()
+        .map(|c| Contender::checkpoint(c))
+        .collect::<Result<_>>()?;
+    if cli.oracle {
+        contenders.push(Contender {
+            name: "oracle".into(),
+            kind: ContenderKind::Oracle,
+        });
+    }
+    for &f in &cli.misjudged {
+        if !(f.is_finite() && f > 0.0) {
+            bail!("--misjudged {f}: the step factor must be positive");
+        }
+        contenders.push(Contender {
+            name: format!("misjudged_x{f}"),
+            kind: ContenderKind::Misjudged(f),
+        });
+    }
+    if contenders.is_empty() {
+        bail!(
+            "nothing to drive: give --checkpoint NAME=PATH (repeatable), --oracle or --misjudged F"
+        );
+    }
+    if cli.trials == 0 {
+        bail!("--trials must be ≥ 1");
+    }
+    let cells = cells(&cli)?;
+    let kinds = scenarios(&cli)?;
+    let opts = options(&cli)?;
+    let device = cli.backend.device().map_err(anyhow::Error::msg)?;
+    std::fs::create_dir_all(&cli.out).with_context(|| format!("creating {}", cli.out.display()))?;
+
+    let total = (kinds.len() * contenders.len() * cells.len() * cli.trials) as u64;
+    let bar = if std::io::stderr().is_terminal() {
+        let b = ProgressBar::new(total);
+        b.set_style(
+            ProgressStyle::with_template(
+                "{spinner} [{bar:30}] {pos}/{len} trials  {msg}  ETA {eta}",
+            )
+            .expect("valid template")
+            .progress_chars("=> "),
+        );
+        b
+    } else {
+        ProgressBar::hidden()
+    };
+    let say = |s: &str| {
+        if bar.is_hidden() {
+            eprintln!("{s}");
+        } else {
+            bar.println(s);
+        }
+    };
+    let mut reports = vec![];
+    for kind in kinds {
+        let scenario = Scenario::new(kind, cli.seed)?;
+        let dir = cli.out.join(format!("{}_seed{}", kind.name(), cli.seed));
+        let map = build_map(&scenario, &opts.camera, &dir, cli.every_meters, 90)?;
+        say(&format!(
+            "{kind} (seed {}): reference {:.1} m ({} lap(s)), map of {} nodes in {}",
+            cli.seed,
+            scenario.reference_length(),
+            scenario.laps,
+            map.len(),
+            map.dir.display()
+        ));
+        let mut runs = vec![];
+        for c in &contenders {
+            let results = run_contender(
+                c,
+                &scenario,
+                &map,
+                &cells,
+                cli.trials,
+                &opts,
+                &device,
+                |t| {
+                    bar.inc(1);
+                    bar.set_message(format!(
+                        "{kind} {} cell {} trial {}",
+                        c.name, t.cell, t.trial
+                    ));
+                    if bar.is_hidden() {
+                        eprintln!(
+                        "{kind} {} cell {} trial {}: {:?} ({:?}), {:.1} m driven, {:.0} s simulated, {:.1} s wall",
+                        c.name,
+                        t.cell,
+                        t.trial,
+                        t.metrics.outcome,
+                        t.metrics.stop,
+                        t.metrics.path_length_m,
+                        t.sim_time_s,
+                        t.wall_s
+                    );
+                    }
+                },
+            )?;
+            runs.push(ContenderRun {
+                predictor: c.name.clone(),
+                results,
+            });
+        }
+        let report = ScenarioReport::new(&scenario, &map, &cells, &opts.ptn_radii_m, runs);
+        let series: Vec<Series> = report
+            .runs
+            .iter()
+            .map(|r| Series {
+                name: &r.predictor,
+                trials: &r.results,
+            })
+            .collect();
+        let png = cli.out.join(format!("{}.png", kind.name()));
+        write_figure(&png, &scenario, &cells, &series)?;
+        bar.suspend(|| println!("{}", report.tables()));
+        say(&format!("wrote {}", png.display()));
+        reports.push(report);
+    }
+    bar.finish_and_clear();
+    let json = cli.out.join("results.json");
+    let body = serde_json::json!({
+        "seed": cli.seed,
+        "trials": cli.trials,
+        "success_radius_m": opts.success_radius_m,
+        "timeout_factor": opts.timeout_factor,
+        "robot": opts.robot,
+        "nav": opts.nav,
+        "scenarios": reports,
+    });
+    std::fs::write(&json, serde_json::to_string_pretty(&body)?)
+        .with_context(|| format!("writing {}", json.display()))?;
+    println!("wrote {}", json.display());
+    Ok(())
+}
+
+fn main() -> ExitCode {
+    match run(Cli::parse()) {
+        Ok(()) => ExitCode::SUCCESS,
+        Err(e) => {
+            eprintln!("error: {e:#}");
+            ExitCode::FAILURE
+        }
+    }
+}
