@@ -183,7 +183,7 @@ fn axes(c: &mut Canvas, f: &Frame, w_m: f64, h_m: f64) {
         2,
         BLACK,
     );
-    c.text(left as i64 - 44, top as i64 - 16, "y (m)", 2, BLACK);
+    c.text(left as i64 - 44, top as i64 - 22, "y (m)", 2, BLACK);
 }
 
 /// Draws the figure: one panel per cell, all series on each.
@@ -198,10 +198,10 @@ pub fn figure(
     const PANEL: f64 = 340.0;
     let scale = PANEL / w_m.max(h_m);
     let (pw, ph) = (w_m * scale, h_m * scale);
-    let (ml, mr, mt, mb) = (64.0, 16.0, 40.0, 44.0);
+    let (ml, mr, mt, mb) = (64.0, 26.0, 40.0, 44.0);
     let cols = cells.len().clamp(1, 3);
     let rows = cells.len().div_ceil(3).max(1);
-    let legend_h = 22.0 * (series.len() as f64 + 2.0) + 10.0;
+    let legend_h = 22.0 * (series.len() as f64 + 3.0) + 10.0;
     let title_h = 34.0;
     let width = (cols as f64 * (ml + pw + mr)).max(420.0);
     let height = title_h + rows as f64 * (mt + ph + mb) + legend_h;
@@ -211,7 +211,7 @@ pub fn figure(
         10,
         10,
         &format!(
-            "{} (seed {}): reference {:.1} m, {} trials per cell",
+            "{} (seed {}): reference {:.1} m; trials per cell: {}",
             scenario.kind,
             scenario.seed,
             scenario.reference_length(),
@@ -239,7 +239,7 @@ pub fn figure(
         axes(&mut c, &f, w_m, h_m);
         c.text(
             f.ox as i64 + 4,
-            f.oy as i64 - 30,
+            f.oy as i64 - 36,
             &format!(
                 "{}: {} m/s {} hz (step {:.3} m)",
                 cell.name,
@@ -303,6 +303,15 @@ pub fn figure(
         y,
         "success (green)  collision (red star)  incomplete (x)",
     );
+    if scenario.door.is_some() {
+        y += 22.0;
+        fill_rect(&mut c, x, y - 4.0, x + 26.0, y + 4.0, DOOR);
+        entry(
+            &mut c,
+            y,
+            "door: open in the map, closed at deployment until it reopens",
+        );
+    }
     Ok(c.img)
 }
 
