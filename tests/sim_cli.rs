@@ -3,6 +3,13 @@
 
 use std::process::Command;
 
+use burn::tensor::Device;
+use vista::eval::closed_loop::{build_map, run_trial, Cell, TrialOptions};
+use vista::model::vista::VistaConfig;
+use vista::model::weights::{write_safetensors, Precision};
+use vista::nav::{Navigator, VistaPredictor};
+use vista::sim::{Camera, Scenario, ScenarioKind};
+
 fn sim(args: &[&str]) -> std::process::Output {
     Command::new(env!("CARGO_BIN_EXE_vista-sim"))
         .args(args)
@@ -123,4 +130,77 @@ fn bad_input_is_named() {
         assert!(!out.status.success(), "{args:?} succeeded");
         assert!(err.contains(want), "{args:?}: {err}");
     }
+}
+
+/// A checkpoint drives through the same loop: map nodes at the model's input size, one model
+/// call per tick after the warm-up. Untrained weights, so only the plumbing is checked.
+#[test]
+fn a_checkpoint_drives_one_trial() {
+    let dir = tempfile::tempdir().unwrap();
+    let ckpt = dir.path().join("tiny.safetensors");
+    let cfg = VistaConfig::tiny(32);
+    let model = cfg.init(&Device::flex());
+    let (tensors, meta) = model.to_safetensors_parts(&cfg);
+    write_safetensors(&ckpt, &tensors, &meta, Precision::F32).unwrap();
+    let out_dir = dir.path().join("out");
+    let out = sim(&[
+        "--checkpoint",
+        &format!("untrained={}", ckpt.display()),
+        "--scenario",
+        "sharp_turn",
+        "--cells",
+        "C",
+        "--trials",
+        "1",
+        "--width",
+        "32",
+        "--height",
+        "24",
+        "--out",
+        out_dir.to_str().unwrap(),
+    ]);
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let json: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(out_dir.join("results.json")).unwrap())
+            .unwrap();
+    let run = &json["scenarios"][0]["runs"][0];
+    assert_eq!(run["predictor"], "untrained");
+    let t = &run["results"][0];
+    // Past the k = 5 warm-up, and every navigator step ran the model.
+    assert!(t["ticks"].as_u64().unwrap() > 5, "{t}");
+    assert!(t["step_ms_mean"].as_f64().unwrap() > 0.0, "{t}");
+    let outcome = t["outcome"].as_str().unwrap();
+    assert!(
+        ["success", "incomplete", "collision"].contains(&outcome),
+        "{t}"
+    );
+
+    // The same through the library: the map is encoded once, and each navigator step encodes
+    // only the new camera frame (the whole context on the first step after the warm-up).
+    let scenario = Scenario::new(ScenarioKind::SharpTurn, 0).unwrap();
+    let opts = TrialOptions {
+        camera: Camera {
+            width: 32,
+            height: 24,
+            hfov: std::f64::consts::FRAC_PI_2,
+        },
+        image_size: cfg.image_size,
+        ..TrialOptions::default()
+    };
+    let map = build_map(&scenario, &opts.camera, &dir.path().join("lib"), 0.5, 90).unwrap();
+    let images = map.topomap().unwrap().load_images(cfg.image_size).unwrap();
+    let mut p = VistaPredictor::new(model, &cfg, images, Device::flex()).unwrap();
+    p.precompute_map().unwrap();
+    let cell = Cell::new("C", 0.4, 1.0);
+    let mut nav = Navigator::new(p, cell.nav_config(&opts.nav)).unwrap();
+    let r = run_trial(&mut nav, &scenario, &map, &cell, 0, &opts).unwrap();
+    let stats = nav.predictor().stats();
+    eprintln!("{} ticks, {stats:?}", r.ticks);
+    assert_eq!(stats.nodes_encoded, map.len());
+    assert_eq!(stats.frames_encoded, r.ticks, "{stats:?}");
+    assert!(r.ticks > cfg.context);
 }

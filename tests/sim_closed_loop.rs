@@ -8,9 +8,11 @@ use std::time::Instant;
 
 use vista::eval::closed_loop::metrics::{Outcome, StopReason};
 use vista::eval::closed_loop::oracle::RoutePredictor;
-use vista::eval::closed_loop::{build_map, run_trial, Cell, SimMap, TrialOptions, TrialResult};
+use vista::eval::closed_loop::{
+    build_map, run_trial, Cell, SimMap, SimPredictor, TrialOptions, TrialResult, Truth,
+};
 use vista::nav::topomap::Topomap;
-use vista::nav::Navigator;
+use vista::nav::{Context, Navigator, Prediction, Predictor};
 use vista::sim::{Camera, Scenario, ScenarioKind};
 
 fn opts() -> TrialOptions {
@@ -122,6 +124,56 @@ fn misjudged_step_fails_on_the_sharp_turn() {
                 "{outcomes:?}"
             );
         }
+    }
+}
+
+/// The oracle's waypoints scaled uniformly by 3: the commanded direction (atan2) is unchanged
+/// and the speed is clipped at v_max, so it drives like the oracle. This is why the misjudged
+/// predictor above changes the shape (where along the route it aims), not the scale.
+struct Scaled(RoutePredictor, f32);
+
+impl Predictor for Scaled {
+    fn context_len(&self) -> usize {
+        self.0.context_len()
+    }
+    fn num_nodes(&self) -> usize {
+        self.0.num_nodes()
+    }
+    fn predict(&mut self, c: &Context, candidates: &[usize]) -> anyhow::Result<Vec<Prediction>> {
+        let mut p = self.0.predict(c, candidates)?;
+        for w in p.iter_mut().flat_map(|p| p.waypoints.iter_mut()) {
+            w[0] *= self.1;
+            w[1] *= self.1;
+        }
+        Ok(p)
+    }
+}
+
+impl SimPredictor for Scaled {
+    fn start_trial(&mut self) {
+        self.0.start_trial();
+    }
+    fn observe(&mut self, truth: &Truth<'_>) {
+        self.0.observe(truth);
+    }
+}
+
+#[test]
+fn uniformly_scaled_waypoints_do_not_fail() {
+    let dir = tempfile::tempdir().unwrap();
+    let o = opts();
+    let (s, map) = setup(ScenarioKind::SharpTurn, dir.path());
+    let oracle = navigator(&s, &map, 1.0).into_predictor();
+    let mut nav = Navigator::new(Scaled(oracle, 3.0), Cell::paper()[0].nav_config(&o.nav)).unwrap();
+    for cell in Cell::paper() {
+        let r = run_trial(&mut nav, &s, &map, &cell, 0, &o).unwrap();
+        assert_eq!(
+            r.metrics.outcome,
+            Outcome::Success,
+            "cell {}: {}",
+            cell.name,
+            summary(&r)
+        );
     }
 }
 
