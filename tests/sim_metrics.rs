@@ -2,7 +2,7 @@
 //! the outcome classes, including the loop, whose goal is its start.
 
 use vista::eval::closed_loop::metrics::{
-    classify, path_length, progress, ptn, tables, CellSummary, Outcome, StopReason,
+    classify, mean_sd, path_length, progress, ptn, tables, CellSummary, Outcome, StopReason,
 };
 use vista::eval::closed_loop::{Cell, TrialOptions};
 use vista::geometry::Point;
@@ -178,11 +178,17 @@ fn outcomes_follow_the_paper() {
 fn tables_say_na_without_trials() {
     let cell = Cell::new("A", 0.4, 4.0);
     let empty = CellSummary::new("vista", "sharp_turn", &cell, &[2.0, 0.5], &[]);
-    assert_eq!(empty.path_length_m, None);
+    assert_eq!((empty.path_length_m, empty.path_length_sd_m), (None, None));
     assert_eq!(empty.ptn_percent, vec![None, None]);
     let text = tables("sharp_turn", &[empty]);
     assert!(text.contains("n/a"), "{text}");
     assert!(text.contains("0/0 ok"), "{text}");
     assert!(!text.contains("0.0 ± 0.0"), "{text}");
     assert!(text.contains("A 0.4m/s 4Hz"), "{text}");
+    // One trial has a mean but no spread.
+    assert_eq!(mean_sd(&[]), (None, None));
+    assert_eq!(mean_sd(&[3.0]), (Some(3.0), None));
+    let (m, sd) = mean_sd(&[1.0, 3.0]);
+    assert_eq!(m, Some(2.0));
+    assert!((sd.unwrap() - 2f64.sqrt()).abs() < 1e-12);
 }

@@ -163,19 +163,17 @@ pub fn classify(
     }
 }
 
-/// Mean and sample standard deviation; None when empty (shown as "n/a", never as 0).
-pub fn mean_sd(v: &[f64]) -> Option<(f64, f64)> {
+/// Mean (None when empty) and sample standard deviation (None under two values): shown as
+/// "n/a", never as a made-up 0.
+pub fn mean_sd(v: &[f64]) -> (Option<f64>, Option<f64>) {
     if v.is_empty() {
-        return None;
+        return (None, None);
     }
     let n = v.len() as f64;
     let m = v.iter().sum::<f64>() / n;
-    let sd = if v.len() > 1 {
-        (v.iter().map(|x| (x - m).powi(2)).sum::<f64>() / (n - 1.0)).sqrt()
-    } else {
-        0.0
-    };
-    Some((m, sd))
+    let sd =
+        (v.len() > 1).then(|| (v.iter().map(|x| (x - m).powi(2)).sum::<f64>() / (n - 1.0)).sqrt());
+    (Some(m), sd)
 }
 
 /// One (predictor, scenario, cell) over its trials.
@@ -195,8 +193,9 @@ pub struct CellSummary {
     pub false_goal: usize,
     /// The reference's length (all laps), None without trials.
     pub reference_length_m: Option<f64>,
-    /// Mean and sd over all trials (None without trials).
-    pub path_length_m: Option<(f64, f64)>,
+    /// Mean over all trials (None without trials) and sample sd (None under two trials).
+    pub path_length_m: Option<f64>,
+    pub path_length_sd_m: Option<f64>,
     /// Mean PTN per radius over all trials, in `ptn_radii_m` order.
     pub ptn_radii_m: Vec<f64>,
     pub ptn_percent: Vec<Option<f64>>,
@@ -230,7 +229,8 @@ impl CellSummary {
                 .filter(|t| t.metrics.outcome == Outcome::Incomplete && t.metrics.false_goal)
                 .count(),
             reference_length_m: trials.first().map(|t| t.metrics.reference_length_m),
-            path_length_m: mean_sd(&lengths),
+            path_length_m: mean_sd(&lengths).0,
+            path_length_sd_m: mean_sd(&lengths).1,
             ptn_radii_m: radii.to_vec(),
             ptn_percent: (0..radii.len())
                 .map(|i| {
@@ -238,10 +238,10 @@ impl CellSummary {
                         .iter()
                         .filter_map(|t| t.metrics.ptn.get(i).map(|p| p.percent))
                         .collect();
-                    mean_sd(&v).map(|m| m.0)
+                    mean_sd(&v).0
                 })
                 .collect(),
-            wall_s_mean: mean_sd(&trials.iter().map(|t| t.wall_s).collect::<Vec<_>>()).map(|m| m.0),
+            wall_s_mean: mean_sd(&trials.iter().map(|t| t.wall_s).collect::<Vec<_>>()).0,
         }
     }
 }
@@ -338,9 +338,11 @@ pub fn tables(scenario: &str, summaries: &[CellSummary]) -> String {
     for p in &predictors {
         let mut line = pad(p, pw);
         for c in &cells {
-            let v = get(p, c.0)
-                .and_then(|s| s.path_length_m)
-                .map_or_else(na, |(m, sd)| format!("{m:.1} ± {sd:.1} m"));
+            let v = get(p, c.0).map_or_else(na, |s| match (s.path_length_m, s.path_length_sd_m) {
+                (Some(m), Some(sd)) => format!("{m:.1} ± {sd:.1} m"),
+                (Some(m), None) => format!("{m:.1} ± n/a m"),
+                _ => na(),
+            });
             line.push_str(&pad(&v, cw + 4));
         }
         let _ = writeln!(out, "{}", line.trim_end());
