@@ -275,7 +275,14 @@ pub fn tables(scenario: &str, summaries: &[CellSummary]) -> String {
             .find(|s| s.scenario == scenario && s.predictor == p && s.cell == c)
     };
     let pw = predictors.iter().map(|p| p.len()).max().unwrap_or(0).max(9) + 2;
-    let cw = 14;
+    // Column width: the widest cell header, at least "0/10 ok, 10 coll" wide.
+    let cw = cells
+        .iter()
+        .map(|c| format!("{} {}m/s {}Hz", c.0, c.1, c.2).len())
+        .max()
+        .unwrap_or(0)
+        .max(16)
+        - 2;
     let mut out = String::new();
     let header = |out: &mut String, title: &str| {
         let _ = writeln!(out, "{title}");
