@@ -1,8 +1,9 @@
 //! vista-rs: VISTA (scale-aware visual navigation via action history conditioning) on Burn.
 //!
 //! Data flows one way: files → samples → batches → model → loss → optimizer → checkpoint, and
-//! checkpoint → model → navigation. `rng`, `preprocess`, `geometry` and `plot` (the one PNG
-//! drawing module: canvas, font, axes, legends) are shared leaves.
+//! checkpoint → model → navigation. `rng`, `preprocess`, `geometry`, `plot` (the one PNG
+//! drawing module: canvas, font, axes, legends) and `sim` (the synthetic world, its renderer and
+//! a simulated robot) are shared leaves.
 
 pub mod backend;
 pub mod data;
@@ -13,4 +14,5 @@ pub mod nav;
 pub mod plot;
 pub mod preprocess;
 pub mod rng;
+pub mod sim;
 pub mod train;

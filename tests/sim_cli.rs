@@ -1,0 +1,206 @@
+//! `vista-sim` as a user runs it: tables on stdout, results.json, one PNG per scenario, and
+//! clear errors for bad input.
+
+use std::process::Command;
+
+use burn::tensor::Device;
+use vista::eval::closed_loop::{build_map, run_trial, Cell, TrialOptions};
+use vista::model::vista::VistaConfig;
+use vista::model::weights::{write_safetensors, Precision};
+use vista::nav::{Navigator, VistaPredictor};
+use vista::sim::{Camera, Scenario, ScenarioKind};
+
+fn sim(args: &[&str]) -> std::process::Output {
+    Command::new(env!("CARGO_BIN_EXE_vista-sim"))
+        .args(args)
+        .output()
+        .unwrap()
+}
+
+#[test]
+fn oracle_run_writes_tables_json_and_figure() {
+    let dir = tempfile::tempdir().unwrap();
+    let out_dir = dir.path().join("out");
+    let out = sim(&[
+        "--oracle",
+        "--misjudged",
+        "3",
+        "--scenario",
+        "sharp_turn",
+        "--cells",
+        "A,C",
+        "--trials",
+        "2",
+        "--width",
+        "32",
+        "--height",
+        "24",
+        "--out",
+        out_dir.to_str().unwrap(),
+    ]);
+    let stdout = String::from_utf8_lossy(&out.stdout);
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert!(out.status.success(), "{stderr}");
+    for want in [
+        "sharp_turn: success / collision per cell",
+        "oracle",
+        "misjudged_x3",
+        "2/2 ok, 0 coll",
+        "path length mean",
+        "PTN, % of 0.5 m checkpoints passed within 2 m",
+        "within 0.5 m",
+    ] {
+        assert!(stdout.contains(want), "missing {want:?} in\n{stdout}");
+    }
+    let json: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(out_dir.join("results.json")).unwrap())
+            .unwrap();
+    let sc = &json["scenarios"][0];
+    assert_eq!(sc["scenario"], "sharp_turn");
+    assert_eq!(sc["summaries"].as_array().unwrap().len(), 4);
+    let runs = sc["runs"].as_array().unwrap();
+    assert_eq!(runs.len(), 2);
+    assert_eq!(runs[0]["predictor"], "oracle");
+    let trial = &runs[0]["results"][0];
+    for key in [
+        "outcome",
+        "path_length_m",
+        "ptn",
+        "goal_error_m",
+        "path",
+        "wall_s",
+    ] {
+        assert!(!trial[key].is_null(), "trial has no {key}: {trial}");
+    }
+    assert_eq!(trial["outcome"], "success");
+    let png = image::open(out_dir.join("sharp_turn.png"))
+        .unwrap()
+        .to_rgb8();
+    assert!(png.width() >= 420 && png.height() > 300);
+    // Some trial path pixels in the first series colour, and a green success dot.
+    assert!(png.pixels().any(|p| p.0 == [20, 170, 60]));
+    // The map the run made is where it says.
+    assert!(out_dir.join("sharp_turn_seed0/topomap/0.jpg").exists());
+    assert!(out_dir.join("sharp_turn_seed0/run/traj_data.pkl").exists());
+}
+
+#[test]
+fn bad_input_is_named() {
+    let dir = tempfile::tempdir().unwrap();
+    let o = dir.path().to_str().unwrap();
+    let cases: [(&[&str], &str); 5] = [
+        (
+            &["--scenario", "sharp_turn", "--out", o],
+            "nothing to drive",
+        ),
+        (
+            &["--oracle", "--scenario", "hallway", "--out", o],
+            "unknown scenario \"hallway\"",
+        ),
+        (
+            &["--oracle", "--scenario", "loop", "--cells", "Z", "--out", o],
+            "unknown cell \"Z\"",
+        ),
+        (
+            &[
+                "--checkpoint",
+                "nope.safetensors",
+                "--scenario",
+                "loop",
+                "--out",
+                o,
+            ],
+            "nope.safetensors: no such file",
+        ),
+        (
+            &[
+                "--oracle",
+                "--scenario",
+                "loop",
+                "--robot-radius=-1",
+                "--out",
+                o,
+            ],
+            "radius",
+        ),
+    ];
+    for (args, want) in cases {
+        let out = sim(args);
+        let err = String::from_utf8_lossy(&out.stderr);
+        assert!(!out.status.success(), "{args:?} succeeded");
+        assert!(err.contains(want), "{args:?}: {err}");
+    }
+}
+
+/// A checkpoint drives through the same loop: map nodes at the model's input size, one model
+/// call per tick after the warm-up. Untrained weights, so only the plumbing is checked.
+#[test]
+fn a_checkpoint_drives_one_trial() {
+    let dir = tempfile::tempdir().unwrap();
+    let ckpt = dir.path().join("tiny.safetensors");
+    let cfg = VistaConfig::tiny(32);
+    let model = cfg.init(&Device::flex());
+    let (tensors, meta) = model.to_safetensors_parts(&cfg);
+    write_safetensors(&ckpt, &tensors, &meta, Precision::F32).unwrap();
+    let out_dir = dir.path().join("out");
+    let out = sim(&[
+        "--checkpoint",
+        &format!("untrained={}", ckpt.display()),
+        "--scenario",
+        "sharp_turn",
+        "--cells",
+        "C",
+        "--trials",
+        "1",
+        "--width",
+        "32",
+        "--height",
+        "24",
+        "--out",
+        out_dir.to_str().unwrap(),
+    ]);
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let json: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(out_dir.join("results.json")).unwrap())
+            .unwrap();
+    let run = &json["scenarios"][0]["runs"][0];
+    assert_eq!(run["predictor"], "untrained");
+    let t = &run["results"][0];
+    // Past the k = 5 warm-up, and every navigator step ran the model.
+    assert!(t["ticks"].as_u64().unwrap() > 5, "{t}");
+    assert!(t["step_ms_mean"].as_f64().unwrap() > 0.0, "{t}");
+    let outcome = t["outcome"].as_str().unwrap();
+    assert!(
+        ["success", "incomplete", "collision"].contains(&outcome),
+        "{t}"
+    );
+
+    // The same through the library: the map is encoded once, and each navigator step encodes
+    // only the new camera frame (the whole context on the first step after the warm-up).
+    let scenario = Scenario::new(ScenarioKind::SharpTurn, 0).unwrap();
+    let opts = TrialOptions {
+        camera: Camera {
+            width: 32,
+            height: 24,
+            hfov: std::f64::consts::FRAC_PI_2,
+        },
+        image_size: cfg.image_size,
+        ..TrialOptions::default()
+    };
+    let map = build_map(&scenario, &opts.camera, &dir.path().join("lib"), 0.5, 90).unwrap();
+    let images = map.topomap().unwrap().load_images(cfg.image_size).unwrap();
+    let mut p = VistaPredictor::new(model, &cfg, images, Device::flex()).unwrap();
+    p.precompute_map().unwrap();
+    let cell = Cell::new("C", 0.4, 1.0);
+    let mut nav = Navigator::new(p, cell.nav_config(&opts.nav)).unwrap();
+    let r = run_trial(&mut nav, &scenario, &map, &cell, 0, &opts).unwrap();
+    let stats = nav.predictor().stats();
+    eprintln!("{} ticks, {stats:?}", r.ticks);
+    assert_eq!(stats.nodes_encoded, map.len());
+    assert_eq!(stats.frames_encoded, r.ticks, "{stats:?}");
+    assert!(r.ticks > cfg.context);
+}
