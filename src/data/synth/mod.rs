@@ -17,7 +17,9 @@ use anyhow::Context;
 use rayon::prelude::*;
 
 use crate::sim::drive::{self, mean_step, DriveParams, Planner};
-use crate::sim::{render, Camera, World, WorldParams};
+use crate::sim::{
+    render, Camera, Pose, Scenario, ScenarioConfig, ScenarioKind, World, WorldParams,
+};
 
 use crate::rng::SplitMix64;
 
@@ -30,6 +32,28 @@ pub enum Preset {
     Demo,
     /// For real training runs: 3 datasets × 60 trajectories × 400 frames (72,000 frames).
     Large,
+    /// For the closed-loop benchmark (`vista-sim`): the benchmark's kinds of route (hallway
+    /// turns, rooms through doors, loops) in 50 training worlds per dataset, each driven once
+    /// at a robot's speed (0.15, 0.3, 0.7 m/s at 8, 8, 4 Hz: 2–8 Hz after resampling, steps of
+    /// 0.02–0.35 m, the span of the paper's deployment cells), plus random drives through 25
+    /// generated buildings. World seeds are ≥ [`TRAIN_WORLD_SEED_BASE`], never an evaluation
+    /// seed.
+    Sim,
+}
+
+/// Scenario worlds of the `sim` preset use seeds from here up; the benchmark's evaluation
+/// seeds are below it (`vista-sim --seed`, README).
+pub const TRAIN_WORLD_SEED_BASE: u64 = 1_000_000;
+
+/// Where a dataset's trajectories drive.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Worlds {
+    /// `n` generated buildings ([`World::generate`]); trajectory t drives world t mod n on a
+    /// random tour.
+    Generated(usize),
+    /// `n` closed-loop scenario worlds of kinds sharp turn, rooms, loop in turn; trajectory t
+    /// drives world t mod n along the scenario's route, from its start to its goal (one lap).
+    Routes(usize),
 }
 
 /// `vista-data synth`: generate the synthetic datasets.
@@ -46,9 +70,12 @@ pub struct SynthArgs {
     /// Trajectories per dataset (overrides the preset).
     #[arg(long)]
     pub trajectories: Option<usize>,
-    /// Frames per trajectory (overrides the preset).
+    /// Frames per trajectory (overrides the preset; the most kept of a route).
     #[arg(long)]
     pub frames: Option<usize>,
+    /// Worlds per dataset (overrides the preset); trajectory t drives world t mod N.
+    #[arg(long)]
+    pub worlds: Option<usize>,
     /// Image width and height in pixels (override the preset).
     #[arg(long)]
     pub width: Option<u32>,
@@ -70,6 +97,7 @@ impl SynthArgs {
             preset,
             trajectories: None,
             frames: None,
+            worlds: None,
             width: None,
             height: None,
             jpeg_quality: 90,
@@ -83,6 +111,7 @@ impl SynthArgs {
 pub struct DatasetSpec {
     pub name: String,
     pub world: WorldParams,
+    pub worlds: Worlds,
     pub drive: DriveParams,
     pub trajectories: usize,
     /// The rate below which the loader should not subsample (`min_rate_hz`).
@@ -93,6 +122,36 @@ impl DatasetSpec {
     /// The world seed of this dataset under the run's seed.
     pub fn world_seed(&self, seed: u64) -> u64 {
         SplitMix64::named(seed, &format!("synth/dataset/{}", self.name)).next_u64()
+    }
+
+    /// The seed of world `w` (world 0 is [`Self::world_seed`], as with one world per dataset).
+    pub fn world_seed_of(&self, seed: u64, w: usize) -> u64 {
+        match (self.worlds, w) {
+            (Worlds::Generated(_), 0) => self.world_seed(seed),
+            (Worlds::Generated(_), w) => {
+                SplitMix64::derive(self.world_seed(seed), &[w as u64]).next_u64()
+            }
+            // Small, readable scenario seeds: base + a per-dataset block + w.
+            (Worlds::Routes(_), w) => {
+                let block = self.world_seed(seed) % 1000;
+                TRAIN_WORLD_SEED_BASE + block * 10_000 + w as u64
+            }
+        }
+    }
+
+    /// The scenario kind of route world `w`.
+    pub fn route_kind(w: usize) -> ScenarioKind {
+        [
+            ScenarioKind::SharpTurn,
+            ScenarioKind::Rooms,
+            ScenarioKind::Loop,
+        ][w % 3]
+    }
+
+    fn world_count(&self) -> usize {
+        match self.worlds {
+            Worlds::Generated(n) | Worlds::Routes(n) => n.max(1),
+        }
     }
 }
 
@@ -110,6 +169,7 @@ pub fn preset_specs(preset: Preset) -> (Vec<DatasetSpec>, Camera) {
         ),
         Preset::Demo => ([10, 8, 8], 160, Camera::demo()),
         Preset::Large => ([60, 60, 60], 400, Camera::demo()),
+        Preset::Sim => return sim_specs(),
     };
     let slow = DriveParams {
         speed: 0.5,
@@ -164,6 +224,7 @@ pub fn preset_specs(preset: Preset) -> (Vec<DatasetSpec>, Camera) {
         DatasetSpec {
             name: "synth_slow".into(),
             world: WorldParams::indoor(),
+            worlds: Worlds::Generated(1),
             drive: slow,
             trajectories: traj[0],
             min_rate_hz: 2.0,
@@ -171,6 +232,7 @@ pub fn preset_specs(preset: Preset) -> (Vec<DatasetSpec>, Camera) {
         DatasetSpec {
             name: "synth_mid".into(),
             world: big_indoor,
+            worlds: Worlds::Generated(1),
             drive: mid,
             trajectories: traj[1],
             min_rate_hz: 2.0,
@@ -178,12 +240,62 @@ pub fn preset_specs(preset: Preset) -> (Vec<DatasetSpec>, Camera) {
         DatasetSpec {
             name: "synth_fast".into(),
             world: WorldParams::yard(),
+            worlds: Worlds::Generated(1),
             drive: fast,
             trajectories: traj[2],
             min_rate_hz: 2.0,
         },
     ];
     (specs, cam)
+}
+
+/// The `sim` preset: route drives at three robot speeds in scenario worlds, and random drives
+/// through generated buildings (so the model also sees the robot off the route).
+fn sim_specs() -> (Vec<DatasetSpec>, Camera) {
+    let robot = ScenarioConfig::default().drive;
+    let route = |speed: f64, rate_hz: f64| DriveParams {
+        speed,
+        speed_jitter: 0.25,
+        stop_prob: 0.15,
+        stop_secs: (0.5, 1.5),
+        speed_change_secs: 6.0,
+        rate_hz,
+        // The longest recording kept (the rest of a long route is dropped).
+        frames: 900,
+        ..robot.clone()
+    };
+    let wander = DriveParams {
+        speed: 0.35,
+        speed_jitter: 0.3,
+        accel: 0.8,
+        lat_accel: 0.8,
+        yaw_rate: 1.0,
+        stop_prob: 0.2,
+        stop_secs: (0.5, 1.5),
+        speed_change_secs: 5.0,
+        radius: robot.radius,
+        margin: robot.margin,
+        rate_hz: 8.0,
+        frames: 400,
+    };
+    let spec = |name: &str, worlds: Worlds, drive: DriveParams, trajectories: usize| DatasetSpec {
+        name: name.into(),
+        world: WorldParams {
+            cell: 0.25,
+            ..WorldParams::indoor()
+        },
+        worlds,
+        drive,
+        trajectories,
+        min_rate_hz: 2.0,
+    };
+    let specs = vec![
+        spec("sim_slow", Worlds::Routes(50), route(0.15, 8.0), 50),
+        spec("sim_mid", Worlds::Routes(50), route(0.3, 8.0), 50),
+        spec("sim_fast", Worlds::Routes(50), route(0.7, 4.0), 50),
+        spec("sim_wander", Worlds::Generated(25), wander, 50),
+    ];
+    (specs, Camera::demo())
 }
 
 /// What one dataset came out as.
@@ -197,6 +309,66 @@ pub struct DatasetReport {
     pub rate_hz: f64,
     /// Measured mean metres per frame (written as `metric_waypoint_spacing`).
     pub mean_step_m: f64,
+}
+
+/// A world a dataset's trajectories drive: a generated building, or a scenario and its route.
+enum Place {
+    Generated(World),
+    Route(Box<Scenario>),
+}
+
+impl Place {
+    fn build(spec: &DatasetSpec, seed: u64, w: usize) -> anyhow::Result<Self> {
+        let ws = spec.world_seed_of(seed, w);
+        match spec.worlds {
+            Worlds::Generated(_) => Ok(Self::Generated(World::generate(&spec.world, ws)?)),
+            Worlds::Routes(_) => {
+                let cfg = ScenarioConfig {
+                    drive: spec.drive.clone(),
+                    loop_laps: 1,
+                    ..ScenarioConfig::default()
+                };
+                let sc = Scenario::with_config(DatasetSpec::route_kind(w), ws, &cfg)
+                    .with_context(|| format!("dataset {} world {w}", spec.name))?;
+                Ok(Self::Route(Box::new(sc)))
+            }
+        }
+    }
+
+    fn world(&self) -> &World {
+        match self {
+            Self::Generated(world) => world,
+            Self::Route(sc) => &sc.world,
+        }
+    }
+
+    fn planner(&self, spec: &DatasetSpec) -> anyhow::Result<Option<Planner<'_>>> {
+        match self {
+            Self::Generated(world) => Ok(Some(
+                Planner::new(world, spec.drive.radius + spec.drive.margin)
+                    .with_context(|| format!("dataset {}", spec.name))?,
+            )),
+            Self::Route(_) => Ok(None),
+        }
+    }
+
+    /// A random tour, or the scenario's recorded route (at most `drive.frames` poses).
+    fn drive(
+        &self,
+        planner: Option<&Planner>,
+        spec: &DatasetSpec,
+        rng: &mut SplitMix64,
+    ) -> anyhow::Result<Vec<Pose>> {
+        match (self, planner) {
+            (Self::Route(sc), _) => {
+                let mut poses = sc.recording.clone();
+                poses.truncate(spec.drive.frames.max(2));
+                Ok(poses)
+            }
+            (Self::Generated(_), Some(p)) => drive::drive(p, &spec.drive, rng),
+            (Self::Generated(_), None) => anyhow::bail!("no planner for a generated world"),
+        }
+    }
 }
 
 /// What [`run`] wrote.
@@ -243,6 +415,15 @@ fn resolve_args(args: &SynthArgs) -> anyhow::Result<(Vec<DatasetSpec>, Camera)> 
             "--frames must be in 2..=1000000"
         );
         specs.iter_mut().for_each(|s| s.drive.frames = n);
+    }
+    if let Some(n) = args.worlds {
+        anyhow::ensure!((1..=100_000).contains(&n), "--worlds must be in 1..=100000");
+        for s in &mut specs {
+            s.worlds = match s.worlds {
+                Worlds::Generated(_) => Worlds::Generated(n),
+                Worlds::Routes(_) => Worlds::Routes(n),
+            };
+        }
     }
     cam.width = args.width.unwrap_or(cam.width);
     cam.height = args.height.unwrap_or(cam.height);
@@ -291,16 +472,23 @@ pub fn run(args: &SynthArgs) -> anyhow::Result<SynthReport> {
     let start = Instant::now();
     let (specs, cam) = resolve_args(args)?;
     prepare_root(&args.out, &specs, args.overwrite)?;
-    let worlds: Vec<World> = specs
+    // One entry per (dataset, world): a generated world with its planner, or a scenario.
+    let worlds: Vec<Vec<Place>> = specs
         .iter()
-        .map(|s| World::generate(&s.world, s.world_seed(args.seed)))
+        .map(|s| {
+            (0..s.world_count())
+                .into_par_iter()
+                .map(|w| Place::build(s, args.seed, w))
+                .collect::<anyhow::Result<Vec<_>>>()
+        })
         .collect::<anyhow::Result<_>>()?;
-    let planners: Vec<Planner> = specs
+    let planners: Vec<Vec<Option<Planner>>> = specs
         .iter()
         .zip(&worlds)
-        .map(|(s, w)| {
-            Planner::new(w, s.drive.radius + s.drive.margin)
-                .with_context(|| format!("dataset {}", s.name))
+        .map(|(s, ws)| {
+            ws.iter()
+                .map(|w| w.planner(s))
+                .collect::<anyhow::Result<Vec<_>>>()
         })
         .collect::<anyhow::Result<_>>()?;
     let jobs: Vec<(usize, usize)> = specs
@@ -314,12 +502,15 @@ pub fn run(args: &SynthArgs) -> anyhow::Result<SynthReport> {
         .map(|&(d, t)| {
             let spec = &specs[d];
             let name = format!("traj_{t:04}");
+            let w = t % spec.world_count();
+            let place = &worlds[d][w];
             let mut rng = SplitMix64::derive(spec.world_seed(args.seed), &[t as u64]);
-            let poses = drive::drive(&planners[d], &spec.drive, &mut rng)
+            let poses = place
+                .drive(planners[d][w].as_ref(), spec, &mut rng)
                 .with_context(|| format!("{}/{name}", spec.name))?;
             let dir = args.out.join(&spec.name).join(&name);
             write::write_trajectory(&dir, &poses, args.jpeg_quality, |p| {
-                render(&worlds[d], p, &cam)
+                render(place.world(), p, &cam)
             })?;
             let steps = poses.len() - 1;
             Ok((d, name, mean_step(&poses) * steps as f64, steps))

@@ -14,8 +14,8 @@ use image::Rgb;
 use super::metrics::Outcome;
 use super::{Cell, TrialResult};
 use crate::eval::plot::spacing_color;
-use crate::plot::{nice_step, Canvas};
 use crate::geometry::Point;
+use crate::plot::{nice_step, Canvas};
 use crate::sim::{Route, Scenario, World};
 
 const BLACK: Rgb<u8> = Rgb([0, 0, 0]);
