@@ -93,7 +93,13 @@ fn train_export_reload(variant: &str) -> (Vec<String>, VistaConfig) {
         "{}",
         String::from_utf8_lossy(&out.stderr)
     );
-    let (reloaded, rcfg) = Vista::from_safetensors(&export, &device).unwrap();
+    let (reloaded, rcfg, meta) = Vista::from_safetensors_with_meta(&export, &device).unwrap();
+    // The export records the frames' crop, so deployment prepares frames as training did.
+    let (frames, warning) = vista::nav::topomap::checkpoint_frames(&meta, rcfg.image_size);
+    assert_eq!(
+        (frames.crop_aspect, warning),
+        (cfg.data.loader.crop_aspect, None)
+    );
     assert_eq!(
         rcfg, cfg.model,
         "{variant}: the recorded config is the trained one"

@@ -171,7 +171,11 @@ fn scripted_replay(stop_at_goal: bool) -> Vec<StepRecord> {
         stop_at_goal,
         ..ReplayOptions::default()
     };
-    let summary = replay(&mut nav, &run, [8, 8], opts, |r| {
+    let spec = vista::data::frames::FrameSpec {
+        size: [8, 8],
+        crop_aspect: vista::data::loader::LoaderConfig::default().crop_aspect,
+    };
+    let summary = replay(&mut nav, &run, spec, opts, |r| {
         records.push(r.clone());
         Ok(())
     })

@@ -2,6 +2,7 @@
 //! clear errors for bad input.
 
 use std::process::Command;
+use vista::data::frames::FrameSpec;
 
 use burn::tensor::Device;
 use vista::eval::closed_loop::{build_map, run_trial, Cell, TrialOptions};
@@ -188,11 +189,14 @@ fn a_checkpoint_drives_one_trial() {
             height: 24,
             hfov: std::f64::consts::FRAC_PI_2,
         },
-        image_size: cfg.image_size,
+        frames: FrameSpec {
+            size: cfg.image_size,
+            ..TrialOptions::default().frames
+        },
         ..TrialOptions::default()
     };
     let map = build_map(&scenario, &opts.camera, &dir.path().join("lib"), 0.5, 90).unwrap();
-    let images = map.topomap().unwrap().load_images(cfg.image_size).unwrap();
+    let images = map.topomap().unwrap().load_images(&opts.frames).unwrap();
     let mut p = VistaPredictor::new(model, &cfg, images, Device::flex()).unwrap();
     p.precompute_map().unwrap();
     let cell = Cell::new("C", 0.4, 1.0);

@@ -22,7 +22,10 @@ fn opts() -> TrialOptions {
             height: 24,
             hfov: std::f64::consts::FRAC_PI_2,
         },
-        image_size: [8, 8],
+        frames: vista::data::frames::FrameSpec {
+            size: [8, 8],
+            ..TrialOptions::default().frames
+        },
         jpeg_quality: None,
         ..TrialOptions::default()
     }

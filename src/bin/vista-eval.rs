@@ -92,8 +92,9 @@ fn scale(args: ScaleArgs) -> Result<()> {
         None => SampleConfig::default(),
     };
     let device = args.backend.device().map_err(anyhow::Error::msg)?;
-    let (model, model_cfg) = load_checkpoint(&args.checkpoint, &device)?;
+    let (model, model_cfg, frames) = load_checkpoint(&args.checkpoint, &device)?;
     let cfg = ScaleConfig {
+        crop_aspect: frames.crop_aspect,
         spacings: args.spacings.clone(),
         reference: args.reference,
         goal_frames: args.goal_frames,

@@ -165,9 +165,9 @@ fn run(cli: Cli) -> Result<()> {
         .context("--replay needs --checkpoint model.safetensors")?;
     let config = nav_config(&cli)?;
     let device = cli.backend.device().map_err(anyhow::Error::msg)?;
-    let (model, model_cfg) = load_checkpoint(checkpoint, &device)?;
+    let (model, model_cfg, frames) = load_checkpoint(checkpoint, &device)?;
     let map = Topomap::open(&cli.topomap)?;
-    let images = map.load_images(model_cfg.image_size)?;
+    let images = map.load_images(&frames)?;
     let run = load_run(run_dir)?;
     let mut predictor = VistaPredictor::new(model, &model_cfg, images, device)?;
     if !cli.lazy_map {
@@ -191,7 +191,7 @@ fn run(cli: Cli) -> Result<()> {
         stop_at_goal: cli.stop_at_goal,
         max_frames: cli.max_frames,
     };
-    let summary = replay(&mut nav, &run, model_cfg.image_size, opts, |rec| {
+    let summary = replay(&mut nav, &run, frames, opts, |rec| {
         serde_json::to_writer(&mut out, rec)?;
         out.write_all(b"\n")?;
         Ok(())

@@ -19,14 +19,21 @@ use std::path::Path;
 use anyhow::{Context as _, Result};
 use burn::tensor::Device;
 
+use crate::data::frames::FrameSpec;
 use crate::data::{DataConfig, SampleConfig, SampleIndex, Split};
 use crate::model::vista::{Vista, VistaConfig};
 use scale_consistency::{curved_subset, evaluate, Report, ScaleConfig, Subset};
 
-/// Loads a checkpoint's model and config, naming the file on failure.
-pub fn load_checkpoint(path: &Path, device: &Device) -> Result<(Vista, VistaConfig)> {
-    Vista::from_safetensors(path, device)
-        .with_context(|| format!("loading checkpoint {}", path.display()))
+/// Loads a checkpoint's model, config and input frames (size and crop as in training), naming
+/// the file on failure; prints a warning when the file does not record its crop.
+pub fn load_checkpoint(path: &Path, device: &Device) -> Result<(Vista, VistaConfig, FrameSpec)> {
+    let (model, config, meta) = Vista::from_safetensors_with_meta(path, device)
+        .with_context(|| format!("loading checkpoint {}", path.display()))?;
+    let (frames, warning) = crate::nav::topomap::checkpoint_frames(&meta, config.image_size);
+    if let Some(w) = warning {
+        eprintln!("{}: {w}", path.display());
+    }
+    Ok((model, config, frames))
 }
 
 /// What an evaluation runs on: the test split's index, the spacings kept (and those refused,

@@ -70,6 +70,9 @@ pub struct ScaleConfig {
     pub batch: usize,
     /// Which evaluated sample to plot (default: the one of median curvature).
     pub plot_index: Option<usize>,
+    /// The frames' centre crop, as the checkpoint was trained (`vista-eval` reads it from the
+    /// checkpoint; default the loader's).
+    pub crop_aspect: Option<f64>,
 }
 
 impl Default for ScaleConfig {
@@ -80,6 +83,7 @@ impl Default for ScaleConfig {
             goal_frames: 20,
             savgol_window: 11,
             savgol_order: 3,
+            crop_aspect: crate::data::loader::LoaderConfig::default().crop_aspect,
             curvature_percentile: 75.0,
             min_curved_fraction: 0.5,
             max_samples: None,
@@ -520,11 +524,16 @@ pub fn model_predictor<'a>(
     model: &'a Vista,
     model_cfg: &'a VistaConfig,
     index: &'a SampleIndex,
+    crop_aspect: Option<f64>,
     device: &'a Device,
 ) -> impl FnMut(&[Row]) -> Result<Vec<RowPrediction>> + 'a {
     move |rows: &[Row]| {
         let k = model.context();
         let [h, w] = model_cfg.image_size;
+        let spec = crate::data::frames::FrameSpec {
+            size: [h, w],
+            crop_aspect,
+        };
         let mut ids: HashMap<(usize, usize), usize> = HashMap::new();
         let mut list: Vec<(usize, usize)> = Vec::new();
         for r in rows {
@@ -543,7 +552,7 @@ pub fn model_predictor<'a>(
         }
         let images: Vec<Vec<f32>> = list
             .par_iter()
-            .map(|&(t, f)| load_frame(&index.trajectories()[t].traj.image_path(f), [h, w]))
+            .map(|&(t, f)| load_frame(&index.trajectories()[t].traj.image_path(f), &spec))
             .collect::<Result<_>>()?;
         let m = images.len();
         let flat: Vec<f32> = images.into_iter().flatten().collect();
@@ -606,7 +615,7 @@ pub fn evaluate(
             model_cfg.horizon
         );
     }
-    let predict = model_predictor(model, model_cfg, index, device);
+    let predict = model_predictor(model, model_cfg, index, cfg.crop_aspect, device);
     evaluate_with(
         index,
         dataset,

@@ -460,6 +460,10 @@ impl Vista {
 /// rebuilds the model.
 pub const META_MODEL_CONFIG: &str = "vista.model_config";
 
+/// safetensors metadata key holding the width/height centre crop of the training frames as JSON
+/// (a number, or `null` for none), so deployment prepares frames as training did.
+pub const META_CROP_ASPECT: &str = "vista.crop_aspect";
+
 impl Vista {
     /// The weights (PyTorch layout) and metadata for a deployment file.
     pub fn to_safetensors_parts(
@@ -481,6 +485,15 @@ impl Vista {
         path: &std::path::Path,
         device: &Device,
     ) -> Result<(Vista, VistaConfig), super::weights::WeightsError> {
+        Self::from_safetensors_with_meta(path, device).map(|(m, c, _)| (m, c))
+    }
+
+    /// [`Self::from_safetensors`], also returning the file's metadata (e.g. the input frames'
+    /// crop under [`META_CROP_ASPECT`]).
+    pub fn from_safetensors_with_meta(
+        path: &std::path::Path,
+        device: &Device,
+    ) -> Result<(Vista, VistaConfig, super::weights::Metadata), super::weights::WeightsError> {
         let (tensors, meta) = super::weights::read_safetensors(path)?;
         let bad = |message: String| super::weights::WeightsError::Format {
             path: path.to_path_buf(),
@@ -507,7 +520,7 @@ impl Vista {
             true,
             &path.display().to_string(),
         )?;
-        Ok((model, config))
+        Ok((model, config, meta))
     }
 }
 

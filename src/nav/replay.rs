@@ -96,11 +96,11 @@ pub struct ReplaySummary {
 }
 
 /// Replays `run` through `nav`, calling `sink` once per replayed frame. Frames are loaded at
-/// `image_size` (the model's) with [`load_frame`].
+/// `frames` (the model's size and crop) with [`load_frame`].
 pub fn replay<P: Predictor>(
     nav: &mut Navigator<P>,
     run: &Trajectory,
-    image_size: [usize; 2],
+    spec: crate::data::frames::FrameSpec,
     options: ReplayOptions,
     mut sink: impl FnMut(&StepRecord) -> Result<()>,
 ) -> Result<ReplaySummary> {
@@ -143,7 +143,7 @@ pub fn replay<P: Predictor>(
         if !nav.reached_goal() {
             let t0 = Instant::now();
             let path = run.image_path(f);
-            let image: Arc<[f32]> = load_frame(&path, image_size)?.into();
+            let image: Arc<[f32]> = load_frame(&path, &spec)?.into();
             rec.load_ms = t0.elapsed().as_secs_f64() * 1e3;
             let t1 = Instant::now();
             let outcome = nav

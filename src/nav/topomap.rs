@@ -16,33 +16,64 @@ use anyhow::{bail, Context as _, Result};
 use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
 
+use crate::data::frames::FrameSpec;
 use crate::data::trajectory::{list_images, Trajectory};
 use crate::geometry::distance;
+use crate::model::vista::META_CROP_ASPECT;
+use crate::model::weights::Metadata;
 
 /// Metadata file [`build_topomap`] writes next to the node images.
 pub const TOPOMAP_META: &str = "topomap.json";
 
 /// Decodes an image file and prepares it for the encoder exactly as the training loader does
-/// (centre crop to the loader's default 4:3, antialiased resize, ImageNet normalization), so map
+/// (centre crop to the checkpoint's aspect, antialiased resize, ImageNet normalization), so map
 /// nodes, replayed frames and evaluation samples look like training frames.
-pub fn load_frame(path: &Path, size: [usize; 2]) -> Result<Vec<f32>> {
+pub fn load_frame(path: &Path, spec: &FrameSpec) -> Result<Vec<f32>> {
     let img = crate::data::frames::decode_file(path)?;
-    prepare_frame(&img, size, path)
+    prepare_frame(&img, spec, path)
+}
+
+/// The frames a checkpoint was trained on, from its metadata ([`META_CROP_ASPECT`], else the
+/// training config's `data.loader.crop_aspect`). A file with neither (written before either
+/// was recorded) gets the loader's default crop and a warning to print.
+pub fn checkpoint_frames(meta: &Metadata, size: [usize; 2]) -> (FrameSpec, Option<String>) {
+    let spec = |crop_aspect| FrameSpec { size, crop_aspect };
+    if let Some(v) = meta.get(META_CROP_ASPECT) {
+        if let Ok(crop) = serde_json::from_str::<Option<f64>>(v) {
+            return (spec(crop), None);
+        }
+    }
+    let train = meta
+        .get("vista.train_config")
+        .and_then(|t| t.parse::<toml::Table>().ok());
+    if let Some(t) = train {
+        // An absent key is the `None` a TOML writer leaves out: no crop.
+        let crop = t
+            .get("data")
+            .and_then(|d| d.get("loader"))
+            .and_then(|l| l.get("crop_aspect"))
+            .and_then(|v| v.as_float().or_else(|| v.as_integer().map(|i| i as f64)));
+        return (spec(crop), None);
+    }
+    let default = crate::data::loader::LoaderConfig::default().crop_aspect;
+    (
+        spec(default),
+        Some(format!(
+            "warning: the checkpoint records no crop aspect; using the loader's default ({})",
+            default.map_or("none".to_string(), |a| format!("{a:.4}"))
+        )),
+    )
 }
 
 /// [`load_frame`]'s preparation of an image already in memory (a simulated camera frame);
 /// `origin` names it in errors.
 pub fn prepare_frame(
     img: &image::DynamicImage,
-    size: [usize; 2],
+    spec: &FrameSpec,
     origin: &Path,
 ) -> Result<Vec<f32>> {
-    use crate::data::frames::{frame_from_image, FrameSpec};
-    let spec = FrameSpec {
-        size,
-        crop_aspect: crate::data::loader::LoaderConfig::default().crop_aspect,
-    };
-    let mut frame = frame_from_image(img, crate::data::config::ImageKind::Rgb, &spec, origin)?;
+    use crate::data::frames::frame_from_image;
+    let mut frame = frame_from_image(img, crate::data::config::ImageKind::Rgb, spec, origin)?;
     crate::preprocess::normalize(&mut frame);
     Ok(frame)
 }
@@ -101,10 +132,10 @@ impl Topomap {
     }
 
     /// Every node image through [`load_frame`] (in parallel), in node order.
-    pub fn load_images(&self, size: [usize; 2]) -> Result<Vec<Arc<[f32]>>> {
+    pub fn load_images(&self, spec: &FrameSpec) -> Result<Vec<Arc<[f32]>>> {
         self.nodes
             .par_iter()
-            .map(|p| load_frame(p, size).map(Arc::from))
+            .map(|p| load_frame(p, spec).map(Arc::from))
             .collect()
     }
 }
@@ -243,6 +274,35 @@ pub fn build_topomap(
 
 #[cfg(test)]
 mod tests {
+
+    #[test]
+    fn checkpoint_frames_follow_the_recorded_crop() {
+        let meta = |pairs: &[(&str, &str)]| -> Metadata {
+            pairs
+                .iter()
+                .map(|(k, v)| (k.to_string(), v.to_string()))
+                .collect()
+        };
+        let size = [96, 96];
+        let (s, w) = checkpoint_frames(&meta(&[(META_CROP_ASPECT, "1.5")]), size);
+        assert_eq!((s.size, s.crop_aspect, w), (size, Some(1.5), None));
+        let (s, w) = checkpoint_frames(&meta(&[(META_CROP_ASPECT, "null")]), size);
+        assert_eq!((s.crop_aspect, w), (None, None));
+        // Older checkpoints: the training config, where an absent key means no crop.
+        let train = "[data.loader]\ncrop_aspect = 2.0\n";
+        let (s, _) = checkpoint_frames(&meta(&[("vista.train_config", train)]), size);
+        assert_eq!(s.crop_aspect, Some(2.0));
+        let (s, w) = checkpoint_frames(&meta(&[("vista.train_config", "[data.loader]\n")]), size);
+        assert_eq!((s.crop_aspect, w), (None, None));
+        // Nothing recorded: the loader's default, with a warning.
+        let (s, w) = checkpoint_frames(&Metadata::new(), size);
+        assert_eq!(
+            s.crop_aspect,
+            crate::data::loader::LoaderConfig::default().crop_aspect
+        );
+        assert!(w.unwrap().contains("no crop aspect"));
+    }
+
     use super::*;
 
     #[test]

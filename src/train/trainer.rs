@@ -547,6 +547,10 @@ impl Trainer {
     pub fn save(&self) -> anyhow::Result<PathBuf> {
         let (model, mut meta) = self.model.valid().to_safetensors_parts(&self.config.model);
         meta.insert(META_TRAIN_CONFIG.into(), toml::to_string(&self.config)?);
+        meta.insert(
+            crate::model::vista::META_CROP_ASPECT.into(),
+            serde_json::to_string(&self.config.data.loader.crop_aspect)?,
+        );
         let ckpt = Checkpoint {
             model,
             model_meta: meta,

@@ -93,13 +93,13 @@ pub fn run_contender(
     };
     let results = match &contender.kind {
         ContenderKind::Checkpoint(path) => {
-            let (model, cfg) = load_checkpoint(path, device)?;
-            let images = map.topomap()?.load_images(cfg.image_size)?;
+            let (model, cfg, frames) = load_checkpoint(path, device)?;
+            let images = map.topomap()?.load_images(&frames)?;
             let mut predictor = VistaPredictor::new(model, &cfg, images, device.clone())?;
             predictor.precompute_map()?;
             let mut nav = Navigator::new(predictor, first.nav_config(&opts.nav))?;
             let opts = TrialOptions {
-                image_size: cfg.image_size,
+                frames,
                 ..opts.clone()
             };
             run_cells(&mut nav, scenario, map, cells, trials, &opts, on_trial)

@@ -15,7 +15,7 @@ use super::metrics::Outcome;
 use super::{Cell, TrialResult};
 use crate::eval::plot::spacing_color;
 use crate::geometry::Point;
-use crate::plot::{nice_step, Canvas};
+use crate::plot::{nice_step, text_width, Canvas};
 use crate::sim::{Route, Scenario, World};
 
 const BLACK: Rgb<u8> = Rgb([0, 0, 0]);
@@ -187,6 +187,13 @@ fn axes(c: &mut Canvas, f: &Frame, w_m: f64, h_m: f64) {
     c.text(left as i64 - 44, top as i64 - 22, "y (m)", 2, BLACK);
 }
 
+/// The legend's lines besides one per series.
+const LEGEND_FIXED: [&str; 3] = [
+    "reference (recorded drive); black square: start",
+    "success (green)  collision (red star)  incomplete (x)",
+    "door: open in the map, closed at deployment until it reopens",
+];
+
 /// Draws the figure: one panel per cell, all series on each.
 pub fn figure(
     scenario: &Scenario,
@@ -204,23 +211,24 @@ pub fn figure(
     let rows = cells.len().div_ceil(3).max(1);
     let legend_h = 22.0 * (series.len() as f64 + 3.0) + 10.0;
     let title_h = 34.0;
-    let width = (cols as f64 * (ml + pw + mr)).max(420.0);
+    let n_trials: usize = series.iter().map(|s| s.trials.len()).max().unwrap_or(0);
+    let title = format!(
+        "{} (seed {}): reference {:.1} m; trials per cell: {}",
+        scenario.kind,
+        scenario.seed,
+        scenario.reference_length(),
+        n_trials / cells.len().max(1)
+    );
+    // Wide enough for the title and every legend line, whatever the number of panels.
+    let text_w = std::iter::once(text_width(&title, 2) + 20)
+        .chain(LEGEND_FIXED.iter().map(|l| text_width(l, 2) + 68))
+        .chain(series.iter().map(|s| text_width(s.name, 2) + 68))
+        .max()
+        .unwrap_or(0) as f64;
+    let width = (cols as f64 * (ml + pw + mr)).max(420.0).max(text_w);
     let height = title_h + rows as f64 * (mt + ph + mb) + legend_h;
     let mut c = Canvas::new(width.ceil() as u32, height.ceil() as u32);
-    let n_trials: usize = series.iter().map(|s| s.trials.len()).max().unwrap_or(0);
-    c.text(
-        10,
-        10,
-        &format!(
-            "{} (seed {}): reference {:.1} m; trials per cell: {}",
-            scenario.kind,
-            scenario.seed,
-            scenario.reference_length(),
-            n_trials / cells.len().max(1)
-        ),
-        2,
-        BLACK,
-    );
+    c.text(10, 10, &title, 2, BLACK);
     let reference: Route = scenario.reference();
     let closed: Vec<(usize, usize)> = scenario
         .door
@@ -289,7 +297,7 @@ pub fn figure(
         c.text(x as i64 + 36, y as i64 - 5, label, 2, BLACK);
     };
     c.line((x, y), (x + 26.0, y), 3, REFERENCE);
-    entry(&mut c, y, "reference (recorded drive); black square: start");
+    entry(&mut c, y, LEGEND_FIXED[0]);
     for (si, s) in series.iter().enumerate() {
         y += 22.0;
         c.line((x, y), (x + 26.0, y), 2, series_colour(si));
@@ -299,19 +307,11 @@ pub fn figure(
     disc(&mut c, x + 4.0, y, 4.0, GREEN);
     star(&mut c, x + 16.0, y, 7.0, RED);
     cross(&mut c, x + 28.0, y, 4.0, GREY);
-    entry(
-        &mut c,
-        y,
-        "success (green)  collision (red star)  incomplete (x)",
-    );
+    entry(&mut c, y, LEGEND_FIXED[1]);
     if scenario.door.is_some() {
         y += 22.0;
         fill_rect(&mut c, x, y - 4.0, x + 26.0, y + 4.0, DOOR);
-        entry(
-            &mut c,
-            y,
-            "door: open in the map, closed at deployment until it reopens",
-        );
+        entry(&mut c, y, LEGEND_FIXED[2]);
     }
     Ok(c.img)
 }

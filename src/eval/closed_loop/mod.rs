@@ -28,6 +28,7 @@ use std::time::Instant;
 use anyhow::{Context as _, Result};
 use serde::Serialize;
 
+use crate::data::frames::FrameSpec;
 use crate::geometry::{distance, Point};
 use crate::nav::{NavConfig, Navigator, Pose2, Predictor, StepOutcome, VistaPredictor};
 use crate::sim::{render, Camera, Pose, Robot, RobotParams, Scenario, World};
@@ -128,8 +129,9 @@ pub struct TrialOptions {
     pub nav: NavConfig,
     pub robot: RobotParams,
     pub camera: Camera,
-    /// The model's input size (H, W); frames are cropped and resized like map nodes.
-    pub image_size: [usize; 2],
+    /// The model's input frames (size, crop), as its checkpoint records them; camera frames
+    /// are prepared like map nodes.
+    pub frames: FrameSpec,
     /// Camera frames go through JPEG at this quality, like the recorded map and the training
     /// data; None feeds the rendered pixels.
     pub jpeg_quality: Option<u8>,
@@ -151,7 +153,10 @@ impl Default for TrialOptions {
             nav: NavConfig::default(),
             robot: RobotParams::default(),
             camera: Camera::demo(),
-            image_size: [96, 96],
+            frames: FrameSpec {
+                size: [96, 96],
+                crop_aspect: crate::data::loader::LoaderConfig::default().crop_aspect,
+            },
             jpeg_quality: Some(90),
             success_radius_m: 2.0,
             timeout_factor: 3.0,
@@ -168,7 +173,7 @@ impl TrialOptions {
         self.robot.validate()?;
         self.camera.validate()?;
         anyhow::ensure!(
-            self.image_size[0] >= 1 && self.image_size[1] >= 1,
+            self.frames.size[0] >= 1 && self.frames.size[1] >= 1,
             "trial options: image_size must be positive"
         );
         if let Some(q) = self.jpeg_quality {
@@ -240,7 +245,7 @@ fn camera_frame(world: &World, pose: Pose, opts: &TrialOptions) -> Result<Arc<[f
         }
         None => image::DynamicImage::ImageRgb8(img),
     };
-    let frame = crate::nav::topomap::prepare_frame(&img, opts.image_size, Path::new("<camera>"))?;
+    let frame = crate::nav::topomap::prepare_frame(&img, &opts.frames, Path::new("<camera>"))?;
     Ok(frame.into())
 }
 
