@@ -71,11 +71,7 @@ fn train_export_reload(variant: &str) -> (Vec<String>, VistaConfig) {
         assert_eq!(got.get(k), Some(t), "{variant}: encoder tensor {k}");
     }
     let mut t = Trainer::new(cfg.clone(), model, device.clone());
-    let src = MemSource {
-        len: 2,
-        device: device.clone().autodiff(),
-        nan_at_sample: None,
-    };
+    let src = MemSource::new(2, &device);
     t.fit(&src, no_eval, &mut Quiet).unwrap();
     assert_eq!(t.state.step, 1);
 
@@ -273,11 +269,7 @@ fn a_run_that_adopted_the_folders_encoder_resumes_from_the_same_config_file() {
     )
     .unwrap();
     let mut t = Trainer::new(cfg.clone(), model, device.clone());
-    let src = MemSource {
-        len: 4,
-        device: device.clone().autodiff(),
-        nan_at_sample: None,
-    };
+    let src = MemSource::new(4, &device);
     t.fit(&src, no_eval, &mut Quiet).unwrap();
     user.train.max_steps = Some(2);
     let (r, notes) = Trainer::resume_with(user, &cfg.run_dir(), device, false).unwrap();

@@ -140,3 +140,54 @@ fn bad_arguments_are_refused() {
     a.jpeg_quality = 0;
     assert!(run(&a).is_err());
 }
+
+/// The `sim` preset: trajectory t drives world t mod n; route worlds are the benchmark's
+/// scenario kinds under training seeds (never an evaluation seed), driven along their route.
+#[test]
+fn sim_preset_drives_many_worlds_and_scenario_routes() {
+    use vista::data::synth::{DatasetSpec, Worlds, TRAIN_WORLD_SEED_BASE};
+    use vista::sim::{Scenario, ScenarioConfig};
+    let dir = tempfile::tempdir().unwrap();
+    let root = dir.path().join("sim");
+    let mut args = SynthArgs::new(&root, Preset::Sim);
+    args.trajectories = Some(4);
+    args.worlds = Some(3);
+    args.frames = Some(40);
+    args.width = Some(32);
+    args.height = Some(24);
+    let report = run(&args).unwrap();
+    assert_eq!(report.datasets.len(), 4);
+    let (specs, _) = preset_specs(Preset::Sim);
+    let slow = &specs[0];
+    assert_eq!(slow.worlds, Worlds::Routes(50));
+    let seeds: Vec<u64> = (0..3).map(|w| slow.world_seed_of(0, w)).collect();
+    assert!(
+        seeds.iter().all(|&s| s >= TRAIN_WORLD_SEED_BASE),
+        "{seeds:?}"
+    );
+    assert_eq!(seeds.iter().collect::<BTreeSet<_>>().len(), 3);
+    // traj_0000 and traj_0003 drive route world 0 (a sharp turn) from its start.
+    let cfg = ScenarioConfig {
+        drive: slow.drive.clone(),
+        loop_laps: 1,
+        ..ScenarioConfig::default()
+    };
+    let sc = Scenario::with_config(DatasetSpec::route_kind(0), seeds[0], &cfg).unwrap();
+    for t in ["traj_0000", "traj_0003"] {
+        let traj =
+            vista::data::trajectory::Trajectory::load(&root.join("sim_slow").join(t)).unwrap();
+        assert_eq!(traj.len(), 40, "{t}: the route is cut at --frames");
+        for (p, q) in traj.positions.iter().zip(&sc.recording) {
+            assert!(
+                (p[0] - q.x).abs() < 1e-9 && (p[1] - q.y).abs() < 1e-9,
+                "{t}"
+            );
+        }
+    }
+    // Generated buildings: world 0 keeps the one-world seed, the others get their own.
+    let wander = &specs[3];
+    assert_eq!(wander.world_seed_of(0, 0), wander.world_seed(0));
+    let ws: BTreeSet<u64> = (0..3).map(|w| wander.world_seed_of(0, w)).collect();
+    assert_eq!(ws.len(), 3);
+    assert_eq!(report.datasets[3].trajectories, 4);
+}

@@ -32,6 +32,15 @@ fn config(out: &std::path::Path) -> TrainConfig {
     c
 }
 
+/// A fresh trainer of `cfg` (model seeded from the config).
+fn fresh(cfg: &TrainConfig, device: &Device) -> Trainer {
+    Trainer::new(
+        cfg.clone(),
+        Trainer::init_model(cfg, device),
+        device.clone(),
+    )
+}
+
 fn losses(run: &std::path::Path) -> Vec<(u64, f64)> {
     std::fs::read_to_string(run.join("metrics.jsonl"))
         .unwrap()
@@ -54,19 +63,11 @@ fn resume_reproduces_the_uninterrupted_run_exactly() {
     let dir = tempfile::tempdir().unwrap();
     let device = Device::flex();
     // 10 samples, batch 4 → 3 steps per epoch (the last one partial), 6 in all.
-    let src = MemSource {
-        len: 10,
-        device: device.clone().autodiff(),
-        nan_at_sample: None,
-    };
+    let src = MemSource::new(10, &device);
 
     let mut a_cfg = config(&dir.path().join("a"));
     a_cfg.run_name = "a".into();
-    let mut a = Trainer::new(
-        a_cfg.clone(),
-        Trainer::init_model(&a_cfg, &device),
-        device.clone(),
-    );
+    let mut a = fresh(&a_cfg, &device);
     a.fit(&src, no_eval, &mut Quiet).unwrap();
     let straight = losses(a.run_dir());
     assert_eq!(straight.len(), 6);
@@ -75,11 +76,7 @@ fn resume_reproduces_the_uninterrupted_run_exactly() {
     let mut b_cfg = a_cfg.clone();
     b_cfg.train.out_dir = dir.path().join("b");
     b_cfg.train.max_steps = Some(4); // stops mid-epoch 2, at cursor 4
-    let mut b = Trainer::new(
-        b_cfg.clone(),
-        Trainer::init_model(&b_cfg, &device),
-        device.clone(),
-    );
+    let mut b = fresh(&b_cfg, &device);
     b.fit(&src, no_eval, &mut Quiet).unwrap();
     let run_b = b.run_dir().to_path_buf();
     drop(b);
@@ -119,11 +116,7 @@ fn non_finite_loss_stops_naming_the_step_and_keeps_the_last_good_checkpoint() {
     let mut order: Vec<usize> = (0..12).collect();
     SplitMix64::derive(9, &[0]).shuffle(&mut order);
     let bad_step = order.iter().position(|&i| i == 7).unwrap() as u64 / 4;
-    let mut t = Trainer::new(
-        cfg.clone(),
-        Trainer::init_model(&cfg, &device),
-        device.clone(),
-    );
+    let mut t = fresh(&cfg, &device);
     let err = t.fit(&src, no_eval, &mut Quiet).unwrap_err();
     match &err {
         TrainError::NonFinite { step, epoch, .. } => assert_eq!((*step, *epoch), (bad_step, 0)),
@@ -152,16 +145,8 @@ fn loss_curve_png_is_drawn_from_metrics() {
     let dir = tempfile::tempdir().unwrap();
     let device = Device::flex();
     let cfg = config(dir.path());
-    let src = MemSource {
-        len: 8,
-        device: device.clone().autodiff(),
-        nan_at_sample: None,
-    };
-    let mut t = Trainer::new(
-        cfg.clone(),
-        Trainer::init_model(&cfg, &device),
-        device.clone(),
-    );
+    let src = MemSource::new(8, &device);
+    let mut t = fresh(&cfg, &device);
     t.fit(&src, no_eval, &mut Quiet).unwrap();
     vista::train::plot::loss_curve(t.run_dir()).unwrap();
     let img = image::open(t.run_dir().join("loss_curve.png"))
@@ -207,21 +192,13 @@ fn a_resumed_run_keeps_the_true_best_checkpoint() {
     let _rng = BURN_RNG.lock().unwrap_or_else(|e| e.into_inner());
     let dir = tempfile::tempdir().unwrap();
     let device = Device::flex();
-    let src = MemSource {
-        len: 8,
-        device: device.clone().autodiff(),
-        nan_at_sample: None,
-    };
+    let src = MemSource::new(8, &device);
     let mut cfg = config(dir.path());
     cfg.train.epochs = 3;
     cfg.train.eval = true;
     cfg.train.max_steps = Some(4); // 2 steps per epoch: stop after epoch 2
     let vals: &'static [f64] = &[5.0, 3.0, 4.0];
-    let mut t = Trainer::new(
-        cfg.clone(),
-        Trainer::init_model(&cfg, &device),
-        device.clone(),
-    );
+    let mut t = fresh(&cfg, &device);
     t.fit(&src, eval_by_epoch(vals), &mut Quiet).unwrap();
     let run = cfg.run_dir();
     assert_eq!(best_name(&run), "step-000004");
@@ -247,18 +224,10 @@ fn resume_refuses_a_changed_config_listing_the_fields() {
     let _rng = BURN_RNG.lock().unwrap_or_else(|e| e.into_inner());
     let dir = tempfile::tempdir().unwrap();
     let device = Device::flex();
-    let src = MemSource {
-        len: 8,
-        device: device.clone().autodiff(),
-        nan_at_sample: None,
-    };
+    let src = MemSource::new(8, &device);
     let mut cfg = config(dir.path());
     cfg.train.max_steps = Some(1);
-    let mut t = Trainer::new(
-        cfg.clone(),
-        Trainer::init_model(&cfg, &device),
-        device.clone(),
-    );
+    let mut t = fresh(&cfg, &device);
     t.fit(&src, no_eval, &mut Quiet).unwrap();
     let run = cfg.run_dir();
     drop(t);
@@ -306,17 +275,9 @@ fn a_non_finite_gradient_norm_stops_before_the_update() {
     let _rng = BURN_RNG.lock().unwrap_or_else(|e| e.into_inner());
     let dir = tempfile::tempdir().unwrap();
     let device = Device::flex();
-    let src = MemSource {
-        len: 4,
-        device: device.clone().autodiff(),
-        nan_at_sample: None,
-    };
+    let src = MemSource::new(4, &device);
     let cfg = config(dir.path());
-    let mut t = Trainer::new(
-        cfg.clone(),
-        Trainer::init_model(&cfg, &device),
-        device.clone(),
-    );
+    let mut t = fresh(&cfg, &device);
     let batch = src.batches(0, 0, 2).next().unwrap().unwrap();
     for bad in [f32::NAN, f32::INFINITY] {
         let (_, mut grads) = t.micro_step(&batch, 0);
@@ -352,18 +313,10 @@ fn a_frozen_encoder_has_no_gradients_and_stays_put() {
     let _rng = BURN_RNG.lock().unwrap_or_else(|e| e.into_inner());
     let dir = tempfile::tempdir().unwrap();
     let device = Device::flex();
-    let src = MemSource {
-        len: 4,
-        device: device.clone().autodiff(),
-        nan_at_sample: None,
-    };
+    let src = MemSource::new(4, &device);
     let mut cfg = config(dir.path());
     cfg.optim.freeze_encoder = true;
-    let mut t = Trainer::new(
-        cfg.clone(),
-        Trainer::init_model(&cfg, &device),
-        device.clone(),
-    );
+    let mut t = fresh(&cfg, &device);
     let batch = src.batches(0, 0, 2).next().unwrap().unwrap();
     let (_, grads) = t.micro_step(&batch, 0);
     assert!(!grads.is_empty());

@@ -13,6 +13,15 @@ pub struct MemSource {
 }
 
 impl MemSource {
+    /// `len` samples on the autodiff side of `device`, none of them NaN.
+    pub fn new(len: usize, device: &Device) -> Self {
+        Self {
+            len,
+            device: device.clone().autodiff(),
+            nan_at_sample: None,
+        }
+    }
+
     pub fn sample(&self, epoch: u64, pos: usize) -> [Vec<f32>; 5] {
         // A per-epoch permutation, then per-sample values.
         let mut order: Vec<usize> = (0..self.len).collect();

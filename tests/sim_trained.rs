@@ -1,0 +1,60 @@
+//! The committed sim checkpoints (`checkpoints/sim/`, trained by `configs/sim_*.toml`) drive a
+//! closed-loop trial in the test suite. They pin what training reached (README, "Closed-loop
+//! benchmark"): VISTA w/o AH follows the hallway through the sharp turn; an untrained model of
+//! the same size does not get past its first metres.
+
+use burn::tensor::Device;
+use vista::eval::closed_loop::{build_map, run_trial, Cell, TrialOptions, TrialResult};
+use vista::eval::load_checkpoint;
+use vista::model::vista::Vista;
+use vista::nav::{Navigator, VistaPredictor};
+use vista::sim::{Scenario, ScenarioKind};
+
+fn checkpoint(name: &str) -> std::path::PathBuf {
+    std::path::Path::new(env!("CARGO_MANIFEST_DIR"))
+        .join(format!("checkpoints/sim/{name}.safetensors"))
+}
+
+/// Trial 1 of cell A on the evaluation world `sharp_turn` seed 0, as `vista-sim` runs it.
+fn trial(model: Vista, cfg: &vista::model::vista::VistaConfig, opts: &TrialOptions) -> TrialResult {
+    let dir = tempfile::tempdir().unwrap();
+    let scenario = Scenario::new(ScenarioKind::SharpTurn, 0).unwrap();
+    let map = build_map(&scenario, &opts.camera, dir.path(), 0.5, 90).unwrap();
+    let images = map.topomap().unwrap().load_images(&opts.frames).unwrap();
+    let mut p = VistaPredictor::new(model, cfg, images, Device::flex()).unwrap();
+    p.precompute_map().unwrap();
+    let cell = Cell::new("A", 0.4, 4.0);
+    let mut nav = Navigator::new(p, cell.nav_config(&opts.nav)).unwrap();
+    run_trial(&mut nav, &scenario, &map, &cell, 1, opts).unwrap()
+}
+
+#[test]
+fn the_trained_model_follows_the_hallway_and_an_untrained_one_does_not() {
+    let device = Device::flex();
+    let (model, cfg, frames) = load_checkpoint(&checkpoint("sim_no_ah"), &device).unwrap();
+    let opts = TrialOptions {
+        frames,
+        ..TrialOptions::default()
+    };
+    let r = trial(model, &cfg, &opts);
+    let ptn = r.metrics.ptn[0].percent;
+    eprintln!(
+        "trained: {:?}, {:.1} m, PTN {ptn:.2}",
+        r.metrics.outcome, r.metrics.path_length_m
+    );
+    assert!(ptn >= 80.0, "trained PTN (2 m) {ptn:.0} %");
+    assert!(
+        r.metrics.progress_m > 8.0,
+        "progress {:.1} m",
+        r.metrics.progress_m
+    );
+
+    let untrained = cfg.init(&device);
+    let r = trial(untrained, &cfg, &opts);
+    let ptn = r.metrics.ptn[0].percent;
+    eprintln!(
+        "untrained: {:?}, {:.1} m, PTN {ptn:.2}",
+        r.metrics.outcome, r.metrics.path_length_m
+    );
+    assert!(ptn < 50.0, "untrained PTN (2 m) {ptn:.0} %");
+}
