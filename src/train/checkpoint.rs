@@ -4,16 +4,18 @@
 //! Layout under the run folder:
 //! ```text
 //! checkpoints/<run>/
-//!   step-000120/            one committed checkpoint
-//!     model.safetensors     weights in PyTorch layout; metadata: model + training config
+//!   step-000120/            one committed checkpoint (`step-000120-r1`: the same step committed
+//!                           again, e.g. a periodic save and then the epoch-end save)
+//!     model.safetensors     weights in PyTorch layout; metadata: model + training config, crop
 //!     optimizer.safetensors AdamW moments by parameter name
 //!     state.json            step, epoch, data cursor, best metric, …
 //!   latest                  the name of the newest committed checkpoint
 //!   best                    the name of the best one (lowest validation loss), kept by pruning
-//!   .tmp-…                  an interrupted write; ignored and removed on the next commit
+//!   .tmp-…                  an interrupted write or removal; ignored, removed on the next commit
 //! ```
 //! Commit = write everything under `.tmp-<name>`, fsync the files and the folder, rename it to
-//! `<name>`, fsync the run folder, then atomically replace `latest` (temp file + rename).
+//! an unused `<name>`, fsync the run folder, atomically replace `latest` (temp file + rename),
+//! and only then retire superseded and pruned folders (renamed to `.tmp-retired-…` first).
 
 use std::path::{Path, PathBuf};
 
