@@ -230,12 +230,9 @@ pub fn diff_fields<T: Serialize>(a: &T, b: &T, prefix: &str) -> Vec<FieldDiff> {
         use serde_json::Value;
         match (a, b) {
             (Value::Object(x), Value::Object(y)) => {
-                let keys = x.keys().chain(y.keys());
-                let mut seen = std::collections::BTreeSet::new();
+                // Both sides' keys once each, in sorted order (serde_json's map order).
+                let keys: std::collections::BTreeSet<&String> = x.keys().chain(y.keys()).collect();
                 for k in keys {
-                    if !seen.insert(k) {
-                        continue;
-                    }
                     let sub = if name.is_empty() {
                         k.clone()
                     } else {
