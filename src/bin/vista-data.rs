@@ -72,6 +72,9 @@ enum Command {
     },
     /// Generate the synthetic navigation world in this same layout (with its data config).
     Synth(vista::data::synth::SynthArgs),
+    /// Convert raw recordings (ROS 1 bags, RECON HDF5) to this layout at any rate.
+    #[command(subcommand)]
+    Convert(ConvertCommand),
     /// Write seeded train/test splits (80/20) for a dataset.
     Split {
         root: PathBuf,
@@ -85,6 +88,15 @@ enum Command {
         #[arg(long)]
         force: bool,
     },
+}
+
+#[derive(Subcommand)]
+enum ConvertCommand {
+    /// ROS 1 bags (v2.0; uncompressed, bz2 or lz4 chunks): image and odometry topics per
+    /// dataset as visualnav-transformer's process_bags.py.
+    Rosbag(vista::data::convert::bags::RosbagArgs),
+    /// RECON's HDF5 files, every row at RECON's rate, as process_recon.py.
+    Recon(vista::data::convert::recon::ReconArgs),
 }
 
 /// Print to stdout, returning write errors (a closed pipe, as in `| head`) instead of panicking.
@@ -144,8 +156,17 @@ fn run(cli: Cli) -> Result<ExitCode> {
         out!("{}", vista::data::synth::run(args)?);
         return Ok(ExitCode::SUCCESS);
     }
+    if let Command::Convert(c) = &cli.command {
+        let summary = match c {
+            ConvertCommand::Rosbag(a) => vista::data::convert::bags::convert(a)?,
+            ConvertCommand::Recon(a) => vista::data::convert::recon::convert(a)?,
+        };
+        out!("{summary}");
+        return Ok(ExitCode::SUCCESS);
+    }
     let root = match &cli.command {
         Command::Synth(args) => args.out.clone(),
+        Command::Convert(_) => unreachable!("handled before the data config is read"),
         Command::Check { root, .. }
         | Command::Stats { root, .. }
         | Command::Sample { root, .. }
@@ -288,7 +309,9 @@ fn run(cli: Cli) -> Result<ExitCode> {
             );
             Ok(ExitCode::SUCCESS)
         }
-        Command::Synth(_) => unreachable!("handled before the data config is read"),
+        Command::Synth(_) | Command::Convert(_) => {
+            unreachable!("handled before the data config is read")
+        }
     }
 }
 

@@ -5,6 +5,7 @@
 //! - [`config`]: the data config (`[datasets.<name>]`) and the sample rules ([`SampleConfig`]);
 //! - [`sample`]: labels, step size φ, and the seeded sample index the loader iterates;
 //! - [`split`], [`check`], [`stats`], [`strip`]: the `vista-data` subcommands' library side;
+//! - [`convert`]: raw recordings (ROS 1 bags, RECON HDF5) → this format at any rate;
 //! - [`synth`]: datasets of the simulated world ([`crate::sim`]) in this same on-disk format.
 //!
 //! Plain data only: nothing here knows about tensors, the model or the trainer.
@@ -12,6 +13,7 @@
 pub mod augment;
 pub mod check;
 pub mod config;
+pub mod convert;
 pub mod frames;
 pub mod loader;
 pub mod pickle;
