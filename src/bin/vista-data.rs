@@ -186,6 +186,9 @@ fn run(cli: Cli) -> Result<ExitCode> {
                     for e in &d.errors {
                         out!("ERROR {}: {e}", d.dataset);
                     }
+                    for w in &d.warnings {
+                        out!("WARN {}: {w}", d.dataset);
+                    }
                     for t in &d.bad {
                         for p in &t.problems {
                             out!(
@@ -236,6 +239,11 @@ fn run(cli: Cli) -> Result<ExitCode> {
             let (s, notes) = stats::collect(&root, &data, &sample_cfg)?;
             for n in &notes {
                 eprintln!("note: {n}");
+            }
+            for d in &s {
+                for w in &d.warnings {
+                    eprintln!("warning: {}: {w}", d.dataset);
+                }
             }
             if json {
                 out!("{}", serde_json::to_string_pretty(&s)?);

@@ -1,7 +1,8 @@
 //! `vista-data check`: every bad trajectory folder with its reasons (near-stationary and
 //! too-short ones included: they give no samples), split files that name folders that do not
 //! exist or put one trajectory in both train and test, and the trajectories that move
-//! backward (not a defect: sampling cuts them there when `cut_backwards` is on).
+//! backward (not a defect: sampling cuts them there when `cut_backwards` is on), and a
+//! warning when the measured step does not fit the configured rate.
 
 use std::collections::BTreeSet;
 use std::path::{Path, PathBuf};
@@ -12,7 +13,9 @@ use serde::Serialize;
 use super::config::{DataConfig, DatasetConfig, SampleConfig};
 use super::sample::{stationary_problem, too_short_problem};
 use super::split::{self, Split};
+use super::stats::spacing_warning;
 use super::trajectory::{self, Problem};
+use crate::geometry::distance;
 
 #[derive(Debug, Clone, Copy, Default)]
 pub struct CheckOptions {
@@ -27,6 +30,10 @@ pub struct TrajCheck {
     pub frames: Option<usize>,
     /// Backward steps (frames whose step from the previous one goes backward).
     pub backward_steps: usize,
+    /// Sum of the distances between consecutive frames (m) and their count, for the dataset's
+    /// mean step at spacing 1.
+    pub step_sum_m: f64,
+    pub steps: usize,
     pub problems: Vec<Problem>,
 }
 
@@ -43,6 +50,9 @@ pub struct DatasetCheck {
     pub backward: Vec<(String, usize)>,
     /// Folder-level and split-file problems, one line each.
     pub errors: Vec<String>,
+    /// Not defects, but likely mistakes: the measured step does not fit the configured rate
+    /// ([`super::stats::spacing_warning`]).
+    pub warnings: Vec<String>,
 }
 
 impl DatasetCheck {
@@ -70,6 +80,10 @@ pub fn check_trajectory(
             .map(|n| n.to_string_lossy().into_owned())
             .unwrap_or_default(),
         backward_steps: traj.as_ref().map_or(0, |t| t.backward_steps().len()),
+        step_sum_m: traj.as_ref().map_or(0.0, |t| {
+            t.positions.windows(2).map(|w| distance(w[0], w[1])).sum()
+        }),
+        steps: traj.as_ref().map_or(0, |t| t.len().saturating_sub(1)),
         frames: traj.map(|t| t.len()),
         problems,
     }
@@ -92,6 +106,7 @@ pub fn check_dataset(
         bad: Vec::new(),
         backward: Vec::new(),
         errors: Vec::new(),
+        warnings: Vec::new(),
     };
     let mut dirs: Vec<PathBuf> = match std::fs::read_dir(&folder) {
         Ok(rd) => rd
@@ -113,8 +128,11 @@ pub fn check_dataset(
         .par_iter()
         .map(|d| check_trajectory(d, ds, cfg, opts))
         .collect();
+    let (mut sum, mut steps) = (0.0, 0);
     for r in results {
         if r.problems.is_empty() {
+            sum += r.step_sum_m;
+            steps += r.steps;
             out.ok += 1;
             out.frames_ok += r.frames.unwrap_or(0);
             if r.backward_steps > 0 {
@@ -124,6 +142,8 @@ pub fn check_dataset(
             out.bad.push(r);
         }
     }
+    out.warnings
+        .extend(spacing_warning(ds, (steps > 0).then(|| sum / steps as f64)));
     let existing: BTreeSet<String> = dirs
         .iter()
         .filter_map(|d| d.file_name().map(|n| n.to_string_lossy().into_owned()))

@@ -50,6 +50,28 @@ pub struct DatasetStats {
     pub speed_curved_mps: Option<f64>,
     /// Points that entered the speed/curvature analysis (trajectories ≥ 11 frames, moving).
     pub analysed_points: usize,
+    /// Rate/spacing mismatches ([`spacing_warning`]).
+    pub warnings: Vec<String>,
+}
+
+/// How far (as a factor either way) the measured mean step at spacing 1 may be from
+/// `metric_waypoint_spacing` before `check` and `stats` warn.
+pub const SPACING_WARN_FACTOR: f64 = 1.5;
+
+/// A warning when the measured mean step at spacing 1 (`measured_m`, metres per frame) is
+/// more than 1.5× away from the configured `metric_waypoint_spacing`: the data is most likely
+/// not at `processed_rate_hz` (a 4 Hz copy declared as 12 Hz trains at 0.67–4 Hz, not 2–12).
+pub fn spacing_warning(ds: &DatasetConfig, measured_m: Option<f64>) -> Option<String> {
+    let m = measured_m.filter(|m| *m > 0.0)?;
+    let c = ds.metric_waypoint_spacing;
+    let ratio = m / c;
+    (!(1.0 / SPACING_WARN_FACTOR..=SPACING_WARN_FACTOR).contains(&ratio)).then(|| {
+        format!(
+            "measured mean step at spacing 1 is {m:.4} m, {ratio:.2}× metric_waypoint_spacing =              {c} m: the frames look like {:.2} Hz, not processed_rate_hz = {} Hz; check the              rate of this copy (and metric_waypoint_spacing, metres per frame at that rate)",
+            ds.processed_rate_hz / ratio,
+            ds.processed_rate_hz
+        )
+    })
 }
 
 /// Per-point (|curvature|, speed m/s) of one trajectory after smoothing; points without a
@@ -77,7 +99,7 @@ pub fn dataset_stats(
     skipped: usize,
 ) -> DatasetStats {
     let frames: usize = trajs.iter().map(Trajectory::len).sum();
-    let spacings = ds
+    let spacings: Vec<SpacingStats> = ds
         .spacings()
         .into_iter()
         .map(|s| {
@@ -113,6 +135,9 @@ pub fn dataset_stats(
         (!v.is_empty()).then(|| v.iter().sum::<f64>() / v.len() as f64)
     };
     let backward: Vec<usize> = trajs.iter().map(|t| t.backward_steps().len()).collect();
+    let warnings = spacing_warning(ds, spacings.first().and_then(|s| s.mean_step_m))
+        .into_iter()
+        .collect();
     DatasetStats {
         dataset: name.to_owned(),
         trajectories: trajs.len(),
@@ -128,6 +153,7 @@ pub fn dataset_stats(
         speed_straight_mps: mean(false),
         speed_curved_mps: mean(true),
         analysed_points: points.len(),
+        warnings,
     }
 }
 
@@ -192,6 +218,9 @@ pub fn table(stats: &[DatasetStats]) -> String {
             f(d.speed_straight_mps, 3),
             f(d.speed_curved_mps, 3)
         ));
+        for w in &d.warnings {
+            s.push_str(&format!("{:<14} (warning: {w})\n", ""));
+        }
         if d.skipped > 0 {
             s.push_str(&format!(
                 "{:<14} ({} bad folders skipped; see `vista-data check`)\n",

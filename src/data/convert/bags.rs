@@ -370,7 +370,7 @@ pub fn choose_rate(
         if rate > n * 1.02 {
             return Err(ConvertError::Invalid(format!(
                 "{}: --rate {rate} Hz is above the native rate of {topic}, {n:.2} Hz \
-                 (1 / its median image interval); convert at {n:.1} Hz or less",
+                 (1 / its mean image interval); convert at {n:.1} Hz or less",
                 p.display()
             )));
         }
@@ -381,6 +381,8 @@ pub fn choose_rate(
 /// One image to write in pass 2.
 struct Job {
     scan: usize,
+    /// The message's index on its topic, for errors.
+    index: usize,
     at: MessageRef,
     path: PathBuf,
 }
@@ -461,6 +463,7 @@ pub fn convert(a: &RosbagArgs) -> Result<Summary, ConvertError> {
             for (i, f) in piece.iter().enumerate() {
                 jobs.push(Job {
                     scan: si,
+                    index: f.image,
                     at: s.images[f.image].1,
                     path: dir.join(format!("{i}.jpg")),
                 });
@@ -531,7 +534,7 @@ fn write_frames(scans: &[Scan], jobs: &[Job], o: &ImageOptions) -> Result<(), Co
                 let bad = |message: String| ConvertError::BadMessage {
                     path: s.bag.path().to_owned(),
                     topic: s.image_topic.clone(),
-                    index: 0,
+                    index: j.index,
                     message,
                 };
                 let (_, img) = msgs::image(&s.image_type, bytes).map_err(bad)?;

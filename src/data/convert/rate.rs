@@ -78,7 +78,9 @@ pub struct Plan {
     pub drops: Drops,
 }
 
-/// The camera's rate: 1 / the median interval between consecutive distinct stamps.
+/// The camera's rate: 1 / the mean interval between consecutive stamps, over the intervals
+/// within ±50 % of the median one (so gaps and dropped frames do not count, and stamp jitter
+/// averages out instead of biasing a median).
 pub fn native_rate_hz(stamps: &[StampNs]) -> Option<f64> {
     let mut s = stamps.to_vec();
     s.sort_unstable();
@@ -91,8 +93,13 @@ pub fn native_rate_hz(stamps: &[StampNs]) -> Option<f64> {
         return None;
     }
     let mid = d.len() / 2;
-    let (_, m, _) = d.select_nth_unstable(mid);
-    Some(NS / *m as f64)
+    let median = *d.select_nth_unstable(mid).1 as f64;
+    let normal: Vec<f64> = d
+        .iter()
+        .map(|&x| x as f64)
+        .filter(|&x| (x / median - 1.0).abs() <= 0.5)
+        .collect();
+    Some(NS * normal.len() as f64 / normal.iter().sum::<f64>())
 }
 
 /// Plan the frames of one recording: `images` are (header stamp, caller's index), `odom` the

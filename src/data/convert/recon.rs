@@ -222,6 +222,17 @@ pub fn convert(a: &ReconArgs) -> Result<Summary, ConvertError> {
     }
     let r = a.out.resolve(rate_hz, END_SLACK_S)?;
     let inputs = find_inputs(&a.inputs, &["hdf5", "h5"])?;
+    let mut stems = std::collections::BTreeMap::new();
+    for p in &inputs {
+        if let Some(other) = stems.insert(stem(p), p) {
+            return Err(ConvertError::Invalid(format!(
+                "{} and {} both give trajectory '{}': convert them into different --out roots",
+                other.display(),
+                p.display(),
+                stem(p)
+            )));
+        }
+    }
     let opts = PlanOptions {
         rate_hz,
         native_hz: a.native_rate,
@@ -281,6 +292,19 @@ pub fn convert(a: &ReconArgs) -> Result<Summary, ConvertError> {
 }
 
 type Pieces = Vec<Vec<rate::Frame>>;
+
+/// The trajectory name of a file: its name up to the first dot, as `process_recon.py`.
+fn stem(path: &Path) -> String {
+    path.file_name()
+        .map(|n| {
+            n.to_string_lossy()
+                .split('.')
+                .next()
+                .unwrap_or("")
+                .to_string()
+        })
+        .unwrap_or_default()
+}
 
 /// One file → its trajectory (or pieces `<name>_<i>` when cut).
 fn convert_file(

@@ -128,7 +128,7 @@ impl Bag {
         let at = MAGIC.len() as u64;
         let rec = bag.read_record(&mut f, at)?;
         let Some(rec) = rec else {
-            return Err(bag.truncated(at, "the bag header record is incomplete".into()));
+            return Err(bag.truncated("the bag header record is incomplete".into()));
         };
         let fields = parse_fields(&rec.header).map_err(|m| bag.corrupt(at, m))?;
         if op(&fields) != Some(OP_BAG_HEADER) {
@@ -161,7 +161,7 @@ impl Bag {
                 )
             };
             if !self.opts.allow_truncated {
-                return Err(self.truncated(self.len, what));
+                return Err(self.truncated(what));
             }
             info.truncated = Some(what);
         }
@@ -171,8 +171,11 @@ impl Bag {
         };
         let mut f = BufReader::with_capacity(1 << 20, File::open(&self.path).map_err(io)?);
         let mut at = MAGIC.len() as u64;
+        f.seek(SeekFrom::Start(at)).map_err(io)?;
         // The bag header, already parsed by `open`.
-        let first = self.read_record(&mut f, at)?.expect("open read it");
+        let first = self
+            .read_record(&mut f, at)?
+            .ok_or_else(|| self.truncated("the bag header record is incomplete".into()))?;
         at += first.size;
         let end = if info.truncated.is_some() {
             self.len
@@ -183,7 +186,7 @@ impl Bag {
             let Some(rec) = self.read_record(&mut f, at)? else {
                 let what = format!("the record at byte {at} runs past the end of the file");
                 if !self.opts.allow_truncated {
-                    return Err(self.truncated(at, what));
+                    return Err(self.truncated(what));
                 }
                 info.truncated.get_or_insert(what);
                 break;
@@ -228,7 +231,7 @@ impl Bag {
         f.seek(SeekFrom::Start(offset)).map_err(io)?;
         let rec = self
             .read_record(&mut f, offset)?
-            .ok_or_else(|| self.truncated(offset, format!("chunk at byte {offset}")))?;
+            .ok_or_else(|| self.truncated(format!("the chunk at byte {offset} is incomplete")))?;
         let fields = parse_fields(&rec.header).map_err(|m| self.corrupt(offset, m))?;
         if op(&fields) != Some(OP_CHUNK) {
             return Err(self.corrupt(offset, "expected a chunk record".into()));
@@ -407,7 +410,7 @@ impl Bag {
         }
     }
 
-    fn truncated(&self, _at: u64, what: String) -> BagError {
+    fn truncated(&self, what: String) -> BagError {
         BagError::Truncated {
             path: self.path.clone(),
             len: self.len,
