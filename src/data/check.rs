@@ -128,11 +128,12 @@ pub fn check_dataset(
         .par_iter()
         .map(|d| check_trajectory(d, ds, cfg, opts))
         .collect();
-    let (mut sum, mut steps) = (0.0, 0);
+    // Over every trajectory whose poses load: a copy at the wrong rate makes many of them
+    // too short, and the warning says why.
+    let sum: f64 = results.iter().map(|r| r.step_sum_m).sum();
+    let steps: usize = results.iter().map(|r| r.steps).sum();
     for r in results {
         if r.problems.is_empty() {
-            sum += r.step_sum_m;
-            steps += r.steps;
             out.ok += 1;
             out.frames_ok += r.frames.unwrap_or(0);
             if r.backward_steps > 0 {

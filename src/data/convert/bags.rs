@@ -149,6 +149,11 @@ fn resolve_profile(a: &RosbagArgs) -> Result<Profile, ConvertError> {
     if let Some(o) = a.ang_offset {
         p.ang_offset = o;
     }
+    if let Some(t) = p.image_topics.iter().find(|t| p.odom_topics.contains(t)) {
+        return Err(ConvertError::Invalid(format!(
+            "{t} is given as both an image and an odometry topic"
+        )));
+    }
     Ok(p)
 }
 
@@ -279,8 +284,8 @@ fn scan(
     };
     let image_topic = choose(&p.image_topics, "image")?;
     let odom_topic = choose(&p.odom_topics, "odometry")?;
-    let im = topics.remove(&image_topic).expect("chosen");
-    let od = topics.remove(&odom_topic).expect("chosen");
+    let im = topics.remove(&image_topic).unwrap_or_default();
+    let od = topics.remove(&odom_topic).unwrap_or_default();
     let stamps: Vec<StampNs> = im.images.iter().map(|i| i.0).collect();
     for (topic, zero) in [
         (&image_topic, stamps.iter().all(|&s| s == 0)),
