@@ -2,7 +2,8 @@
 """Write the raw-recording fixtures of `vista-data convert` (tests/convert.rs) with outside writers.
 
     pip install rosbags h5py numpy pillow
-    python tools/make_convert_fixtures.py
+    python tools/make_convert_fixtures.py            # the committed fixtures
+    python tools/make_convert_fixtures.py bench DIR  # a 60 s SCAND-like bag for throughput
 
 ROS 1 bags come from the pure-Python `rosbags` writer (messages serialized by its ROS 1 Noetic
 typestore), HDF5 files from h5py in RECON's layout. Each image is a solid colour that encodes
@@ -30,6 +31,7 @@ import json
 import math
 import os
 import shutil
+import sys
 
 import h5py
 import numpy as np
@@ -358,7 +360,43 @@ def round_floats(v):
     return v
 
 
+def bench(out, seconds=60.0):
+    """A larger SCAND-like bag for throughput: 1280×720 textured JPEGs at 12 Hz, 20 Hz odometry."""
+    rng = np.random.default_rng(0)
+    base = (rng.random((90, 160, 3)) * 255).astype(np.uint8)
+    big = np.asarray(Image.fromarray(base).resize((1280 + 64, 720), Image.BILINEAR))
+    frames = []
+    for k in range(8):  # eight distinct frames, reused: the bag stays compressible-free but fast to make
+        b = io.BytesIO()
+        Image.fromarray(np.ascontiguousarray(big[:, 8 * k:8 * k + 1280])).save(b, "JPEG", quality=85)
+        frames.append(b.getvalue())
+    path = os.path.join(out, "scand", "bench.bag")
+    os.makedirs(os.path.dirname(path), exist_ok=True)
+    if os.path.exists(path):
+        os.remove(path)
+    w = Writer(path)
+    w.open()
+    ci = w.add_connection("/image_raw/compressed", "sensor_msgs/msg/CompressedImage", typestore=TS)
+    co = w.add_connection("/odom", "nav_msgs/msg/Odometry", typestore=TS)
+    recs = []
+    for i in range(int(seconds * 12)):
+        stamp = T0 + int(round(i / 12.0 * NS))
+        msg = T["sensor_msgs/msg/CompressedImage"](header=header(i, stamp), format="jpeg", data=np.frombuffer(frames[i % 8], np.uint8))
+        recs.append((stamp + 15_000_000, ci, TS.serialize_ros1(msg, "sensor_msgs/msg/CompressedImage")))
+    for i in range(int(seconds * 20)):
+        stamp = T0 + int(round(i / 20.0 * NS)) - 1_000_000
+        x, y, yaw = arc(i / 20.0)
+        recs.append((stamp + 3_000_000, co, TS.serialize_ros1(odometry(i, stamp, x, y, yaw), "nav_msgs/msg/Odometry")))
+    for rt, c, data in sorted(recs, key=lambda r: r[0]):
+        w.write(c, rt, data)
+    w.close()
+    print(f"wrote {path} ({os.path.getsize(path) / 1e6:.1f} MB, {int(seconds * 12)} images)")
+
+
 def main():
+    if len(sys.argv) == 3 and sys.argv[1] == "bench":
+        bench(sys.argv[2])
+        return
     expected = {}
     bags(expected)
     recon(expected)

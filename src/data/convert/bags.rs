@@ -564,7 +564,9 @@ mod tests {
         let s = profile("scand").unwrap();
         assert_eq!(s.image_topics[1], "/camera/rgb/image_raw/compressed");
         assert_eq!((s.crop, s.resize), (Some((4, 3)), Some((160, 120))));
-        assert!((profile("tartan_drive").unwrap().ang_offset - 1.5707963267948966).abs() < 1e-15);
+        // process_bags_config.yaml: ang_offset 1.5707963267948966 (π/2).
+        let tartan = profile("tartan_drive").unwrap();
+        assert_eq!(tartan.ang_offset, std::f64::consts::FRAC_PI_2);
         assert!(profile("go_stanford").is_none());
     }
 
