@@ -330,23 +330,32 @@ fn recon_rows_are_copied_at_its_rate_and_resampled_or_cut_when_asked() {
         .path()
         .join("recon/jackal_2019-08-02-16-23-30_0_r00/39.jpg");
     assert_eq!(image::image_dimensions(&f).unwrap(), (32, 24));
-    // Opaque elements read like fixed-length strings.
-    let dir = tempfile::tempdir().unwrap();
-    let opaque = fixture("recon/opaque/opaque_0.hdf5");
-    convert(&[
-        "convert",
-        "recon",
-        opaque.to_str().unwrap(),
-        "--out",
-        dir.path().to_str().unwrap(),
-    ]);
-    let t = Trajectory::load(&dir.path().join("recon/opaque_0")).unwrap();
-    assert_eq!(t.len(), 24);
-    assert!(
-        (t.positions[23][1] - 6.9).abs() < 1e-12
-            && (t.yaws[0] - std::f64::consts::FRAC_PI_2).abs() < 1e-15
-    );
-    assert_eq!(source_index(&t.image_path(23)), 23);
+    // Opaque elements and variable-length uint8 read like fixed-length strings (the vlen file
+    // has 8 rows, fewer than one sample needs).
+    for (file, traj, rows) in [
+        ("opaque/opaque_0.hdf5", "opaque_0", 24),
+        ("vlen/vlen_0.hdf5", "vlen_0", 8),
+    ] {
+        let dir = tempfile::tempdir().unwrap();
+        let input = fixture(&format!("recon/{file}"));
+        let out = dir.path().to_str().unwrap();
+        convert(&[
+            "convert",
+            "recon",
+            input.to_str().unwrap(),
+            "--min-frames",
+            "1",
+            "--out",
+            out,
+        ]);
+        let t = Trajectory::load(&dir.path().join(format!("recon/{traj}"))).unwrap();
+        assert_eq!(t.len(), rows);
+        assert!((t.positions[rows - 1][1] - 0.3 * (rows - 1) as f64).abs() < 1e-12);
+        assert!((t.yaws[0] - std::f64::consts::FRAC_PI_2).abs() < 1e-15);
+        for i in [0, rows / 2, rows - 1] {
+            assert_eq!(source_index(&t.image_path(i)), i, "{file} row {i}");
+        }
+    }
 }
 
 #[test]

@@ -307,6 +307,7 @@ def recon(expected):
     shutil.rmtree(rdir, ignore_errors=True)
     os.makedirs(os.path.join(rdir, "recon_release"))
     os.makedirs(os.path.join(rdir, "opaque"))
+    os.makedirs(os.path.join(rdir, "vlen"))
 
     def write(path, xy, yaw, kind="S"):
         n = len(xy)
@@ -314,18 +315,23 @@ def recon(expected):
         with h5py.File(path, "w", track_order=False) as f:
             if kind == "S":
                 arr = np.array(imgs)  # fixed-length byte strings, NUL-padded: RECON's layout
+            elif kind == "vlen":
+                arr = np.empty(n, dtype=h5py.vlen_dtype(np.uint8))
+                for k, b in enumerate(imgs):
+                    arr[k] = np.frombuffer(b, np.uint8)
             else:
                 width = max(len(b) for b in imgs)
                 arr = np.array([b.ljust(width, b"\0") for b in imgs]).astype(f"V{width}")
             kw = dict(compression="gzip", compression_opts=4, track_times=False)
-            f.create_dataset("images/rgb_left", data=arr, chunks=(8,), **kw)
-            f.create_dataset("images/rgb_right", data=arr, chunks=(8,), **kw)
+            f.create_dataset("images/rgb_left", data=arr, chunks=(min(8, n),), **kw)
+            if kind == "S":  # the right camera, as in RECON (a reader must pick rgb_left)
+                f.create_dataset("images/rgb_right", data=arr, chunks=(min(8, n),), **kw)
             pos = np.concatenate([np.asarray(xy, np.float64), np.zeros((n, 1))], axis=1)
-            f.create_dataset("jackal/position", data=pos, chunks=(16, 3), **kw)
-            f.create_dataset("jackal/yaw", data=np.asarray(yaw, np.float64), chunks=(16,), **kw)
-            f.create_dataset("jackal/linear_velocity", data=np.full(n, 1.0), chunks=(16,), **kw)
-            f.create_dataset("collision/any", data=np.zeros(n, bool), chunks=(16,), **kw)
-            f.create_dataset("commands/angular_velocity", data=np.zeros(n, np.float32), chunks=(16,), **kw)
+            f.create_dataset("jackal/position", data=pos, chunks=(min(16, n), 3), **kw)
+            f.create_dataset("jackal/yaw", data=np.asarray(yaw, np.float64), chunks=(min(16, n),), **kw)
+            f.create_dataset("jackal/linear_velocity", data=np.full(n, 1.0), chunks=(min(16, n),), **kw)
+            f.create_dataset("collision/any", data=np.zeros(n, bool), chunks=(min(16, n),), **kw)
+            f.create_dataset("commands/angular_velocity", data=np.zeros(n, np.float32), chunks=(min(16, n),), **kw)
         return [(k, int(round(k * NS / 4.0))) for k in range(n)]
 
     a_xy = [arc(k / 4.0)[:2] for k in range(40)]
@@ -336,6 +342,7 @@ def recon(expected):
     b = write(os.path.join(rdir, "recon_release", "jackal_2019-08-02-16-23-30_1_r00.hdf5"), b_xy, b_yaw)
     o_xy = [(0.0, 0.3 * k) for k in range(24)]
     write(os.path.join(rdir, "opaque", "opaque_0.hdf5"), o_xy, [math.pi / 2] * 24, kind="V")
+    write(os.path.join(rdir, "vlen", "vlen_0.hdf5"), o_xy[:8], [math.pi / 2] * 8, kind="vlen")
 
     def odom(stamps, xy, yaw):
         return [(s[1], p[0], p[1], y) for s, p, y in zip(stamps, xy, yaw)]

@@ -16,7 +16,7 @@ use rayon::prelude::*;
 
 use super::imaging::{self, check_supported, ImageOptions};
 use super::msgs::{self, Pose2, StampNs};
-use super::output::{Entry, Staging};
+use super::output::{self, Entry, Staging};
 use super::rate::{self, native_rate_hz, PlanOptions};
 use super::rosbag::{Bag, BagOpen, MessageRef};
 use super::{bar, find_inputs, measured_spacing, ConvertError, Drops, OutputArgs, Summary};
@@ -191,24 +191,21 @@ fn scan(
     )?;
     let mut topics: HashMap<String, TopicData> = HashMap::new();
     let mut counts: BTreeMap<String, (String, usize)> = BTreeMap::new();
-    let mut failure: Option<ConvertError> = None;
     let base = progress.position();
     let info = bag.walk(
-        |conns, m| {
+        |conns, m| -> Result<(), ConvertError> {
             let Some(c) = conns.get(&m.conn) else {
                 return Err(super::rosbag::BagError::Corrupt {
                     path: path.to_owned(),
                     offset: m.at.chunk.unwrap_or(0),
                     message: format!("message on connection {} before its record", m.conn),
-                });
+                }
+                .into());
             };
             let e = counts
                 .entry(c.topic.clone())
                 .or_insert_with(|| (c.msg_type.clone(), 0));
             e.1 += 1;
-            if failure.is_some() {
-                return Ok(());
-            }
             let is_image = p.image_topics.contains(&c.topic);
             if !is_image && !p.odom_topics.contains(&c.topic) {
                 return Ok(());
@@ -223,43 +220,30 @@ fn scan(
                 index,
                 message,
             };
-            let result = if is_image {
+            if is_image {
                 if c.msg_type != msgs::IMAGE && c.msg_type != msgs::COMPRESSED_IMAGE {
-                    Err(wrong_type(
+                    return Err(wrong_type(
                         path,
                         c,
                         "sensor_msgs/Image or sensor_msgs/CompressedImage",
-                    ))
-                } else {
-                    msgs::image(&c.msg_type, m.data)
-                        .and_then(|(stamp, img)| check_supported(&img).map(|()| stamp))
-                        .map(|stamp| {
-                            let stamp = pick(a.clock, stamp, m.record_time_ns);
-                            t.images.push((stamp, m.at));
-                        })
-                        .map_err(bad)
+                    ));
                 }
+                let (stamp, img) = msgs::image(&c.msg_type, m.data).map_err(bad)?;
+                check_supported(&img).map_err(bad)?;
+                t.images
+                    .push((pick(a.clock, stamp, m.record_time_ns), m.at));
             } else if c.msg_type != msgs::ODOMETRY {
-                Err(wrong_type(path, c, msgs::ODOMETRY))
+                return Err(wrong_type(path, c, msgs::ODOMETRY));
             } else {
-                msgs::odometry(m.data)
-                    .map(|mut pose| {
-                        pose.stamp = pick(a.clock, pose.stamp, m.record_time_ns);
-                        pose.yaw += p.ang_offset;
-                        t.odom.push(pose);
-                    })
-                    .map_err(bad)
-            };
-            if let Err(e) = result {
-                failure = Some(e);
+                let mut pose = msgs::odometry(m.data).map_err(bad)?;
+                pose.stamp = pick(a.clock, pose.stamp, m.record_time_ns);
+                pose.yaw += p.ang_offset;
+                t.odom.push(pose);
             }
             Ok(())
         },
         |at| progress.set_position(base + at),
     )?;
-    if let Some(e) = failure {
-        return Err(e);
-    }
     let available = || {
         counts
             .iter()
@@ -395,6 +379,7 @@ struct Job {
 pub fn convert(a: &RosbagArgs) -> Result<Summary, ConvertError> {
     let start = Instant::now();
     let p = resolve_profile(a)?;
+    output::refuse_existing(&a.out.out, &a.dataset, a.out.force)?;
     let inputs = find_inputs(&a.inputs, &["bag"])?;
     let total: u64 = inputs
         .iter()

@@ -66,6 +66,15 @@ fn round(x: f64, scale: f64) -> f64 {
     (x * scale).round() / scale
 }
 
+/// An existing `<out>/<name>` is an error unless `force` (checked before any work is done).
+pub fn refuse_existing(out: &Path, name: &str, force: bool) -> Result<(), ConvertError> {
+    let target = out.join(name);
+    if target.exists() && !force {
+        return Err(ConvertError::Exists(target));
+    }
+    Ok(())
+}
+
 /// A conversion being written.
 pub struct Staging {
     out: PathBuf,
@@ -78,10 +87,7 @@ impl Staging {
     /// Start writing dataset `name` under `out`; an existing `<out>/<name>` is an error unless
     /// `force` (then it is replaced when the conversion finishes, not before).
     pub fn new(out: &Path, name: &str, force: bool) -> Result<Staging, ConvertError> {
-        let target = out.join(name);
-        if target.exists() && !force {
-            return Err(ConvertError::Exists(target));
-        }
+        refuse_existing(out, name, force)?;
         let tmp = out.join(format!(".{name}.converting"));
         if tmp.exists() {
             std::fs::remove_dir_all(&tmp).map_err(|e| ConvertError::io(&tmp, e))?;

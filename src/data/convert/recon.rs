@@ -6,7 +6,9 @@
 //!
 //! The files are read with the pure-Rust `hdf5-pure` crate: RECON stores each JPEG as one
 //! element of a chunked, gzip-compressed dataset of fixed-length byte strings; opaque
-//! elements and decoded `uint8 [T, H, W, 3]` frames are read too.
+//! elements, variable-length `uint8` sequences (`h5py.vlen_dtype(np.uint8)`, whose global-heap
+//! objects are looked up here: the crate returns only their references) and decoded
+//! `uint8 [T, H, W, 3]` frames are read too.
 
 use std::path::{Path, PathBuf};
 use std::time::Instant;
@@ -16,7 +18,7 @@ use rayon::prelude::*;
 
 use super::imaging::{self, ImageOptions};
 use super::msgs::{ImageMsg, Pose2, StampNs};
-use super::output::{Entry, Staging};
+use super::output::{self, Entry, Staging};
 use super::rate::{self, PlanOptions};
 use super::{bar, find_inputs, measured_spacing, ConvertError, Drops, OutputArgs, Summary};
 use crate::data::config::SampleConfig;
@@ -154,7 +156,7 @@ pub fn read_file(path: &Path) -> Result<ReconFile, ConvertError> {
     }) {
         return Err(field_err(path, POSITION, format!("row {i} is not finite")));
     }
-    let images = read_images(path, &dataset(IMAGES)?)?;
+    let images = read_images(path, &f, &dataset(IMAGES)?)?;
     if images.len() != t {
         return Err(field_err(
             path,
@@ -169,7 +171,11 @@ pub fn read_file(path: &Path) -> Result<ReconFile, ConvertError> {
     })
 }
 
-fn read_images(path: &Path, ds: &hdf5_pure::Dataset) -> Result<Frames, ConvertError> {
+fn read_images(
+    path: &Path,
+    f: &hdf5_pure::File,
+    ds: &hdf5_pure::Dataset,
+) -> Result<Frames, ConvertError> {
     let err = |m: String| field_err(path, IMAGES, m);
     let shape = ds.shape().map_err(|e| err(e.to_string()))?;
     let dt = ds.datatype().map_err(|e| err(e.to_string()))?;
@@ -193,15 +199,90 @@ fn read_images(path: &Path, ds: &hdf5_pure::Dataset) -> Result<Frames, ConvertEr
                     .collect(),
             ))
         }
+        (Datatype::VariableLength { base_type, .. }, [t]) if base_type.type_size() == 1 => {
+            let sb = f.superblock();
+            let heap = GlobalHeap {
+                file: f.as_bytes(),
+                offset_size: sb.offset_size as usize,
+                length_size: sb.length_size as usize,
+            };
+            let raw = raw()?;
+            let elem = 4 + heap.offset_size + 4;
+            if raw.len() != elem * *t as usize {
+                return Err(err(format!("{} bytes for {t} references", raw.len())));
+            }
+            raw.chunks_exact(elem)
+                .enumerate()
+                .map(|(i, r)| heap.object(r).map_err(|m| err(format!("row {i}: {m}"))))
+                .collect::<Result<_, _>>()
+                .map(Frames::Encoded)
+        }
         (Datatype::FixedPoint { size: 1, .. }, [_, h, w, 3]) => Ok(Frames::Rgb {
             width: *w as u32,
             height: *h as u32,
             data: raw()?,
         }),
         _ => Err(err(format!(
-            "elements of {dt:?} in shape {shape:?}: expected [T] fixed-length byte strings or \
-             opaque elements holding encoded images, or uint8 [T, H, W, 3]"
+            "elements of {dt:?} in shape {shape:?}: expected [T] fixed-length byte strings, \
+             opaque elements or variable-length uint8 holding encoded images, or uint8 \
+             [T, H, W, 3]"
         ))),
+    }
+}
+
+/// The objects of HDF5 global heap collections, which hold variable-length data.
+struct GlobalHeap<'a> {
+    file: &'a [u8],
+    offset_size: usize,
+    length_size: usize,
+}
+
+impl GlobalHeap<'_> {
+    fn uint(&self, at: usize, n: usize) -> Result<u64, String> {
+        let b = self
+            .file
+            .get(at..at + n)
+            .ok_or_else(|| format!("global heap read at byte {at} past the end of the file"))?;
+        Ok(b.iter().rev().fold(0u64, |v, &x| (v << 8) | x as u64))
+    }
+
+    /// The bytes a variable-length reference (length, collection address, object index)
+    /// points to.
+    fn object(&self, reference: &[u8]) -> Result<Vec<u8>, String> {
+        let len = u32::from_le_bytes(reference[..4].try_into().expect("4 bytes")) as usize;
+        let addr = reference[4..4 + self.offset_size]
+            .iter()
+            .rev()
+            .fold(0u64, |v, &x| (v << 8) | x as u64) as usize;
+        let index = u32::from_le_bytes(
+            reference[4 + self.offset_size..8 + self.offset_size]
+                .try_into()
+                .expect("4 bytes"),
+        ) as u64;
+        if self.file.get(addr..addr + 4) != Some(b"GCOL".as_slice()) {
+            return Err(format!("no global heap collection at byte {addr}"));
+        }
+        let end = addr + self.uint(addr + 8, self.length_size)? as usize;
+        let mut at = addr + 8 + self.length_size;
+        // Objects: index u16, reference count u16, 4 reserved, size, data padded to 8 bytes.
+        while at + 8 + self.length_size <= end {
+            let id = self.uint(at, 2)?;
+            let size = self.uint(at + 8, self.length_size)? as usize;
+            let data = at + 8 + self.length_size;
+            if id == 0 {
+                break; // free space
+            }
+            if id == index {
+                if len > size || data + len > self.file.len() {
+                    return Err(format!("heap object {index} is shorter than {len} bytes"));
+                }
+                return Ok(self.file[data..data + len].to_vec());
+            }
+            at = data + size.div_ceil(8) * 8;
+        }
+        Err(format!(
+            "object {index} not in the global heap collection at byte {addr}"
+        ))
     }
 }
 
@@ -221,6 +302,7 @@ pub fn convert(a: &ReconArgs) -> Result<Summary, ConvertError> {
         )));
     }
     let r = a.out.resolve(rate_hz, END_SLACK_S)?;
+    output::refuse_existing(&a.out.out, &a.dataset, a.out.force)?;
     let inputs = find_inputs(&a.inputs, &["hdf5", "h5"])?;
     let mut stems = std::collections::BTreeMap::new();
     for p in &inputs {

@@ -144,12 +144,13 @@ impl Bag {
     }
 
     /// Walk every message in file order, calling `visit` for each (connection records fill
-    /// [`Bag::connections`] as they are met, always before their first message).
-    pub fn walk(
+    /// [`Bag::connections`] as they are met, always before their first message); the first
+    /// error `visit` returns ends the walk.
+    pub fn walk<E: From<BagError>>(
         &mut self,
-        mut visit: impl FnMut(&BTreeMap<u32, Connection>, Message<'_>) -> Result<(), BagError>,
+        mut visit: impl FnMut(&BTreeMap<u32, Connection>, Message<'_>) -> Result<(), E>,
         mut progress: impl FnMut(u64),
-    ) -> Result<WalkInfo, BagError> {
+    ) -> Result<WalkInfo, E> {
         let mut info = WalkInfo::default();
         if self.index_pos == 0 || self.index_pos > self.len {
             let what = if self.index_pos == 0 {
@@ -161,7 +162,7 @@ impl Bag {
                 )
             };
             if !self.opts.allow_truncated {
-                return Err(self.truncated(what));
+                return Err(self.truncated(what).into());
             }
             info.truncated = Some(what);
         }
@@ -186,7 +187,7 @@ impl Bag {
             let Some(rec) = self.read_record(&mut f, at)? else {
                 let what = format!("the record at byte {at} runs past the end of the file");
                 if !self.opts.allow_truncated {
-                    return Err(self.truncated(what));
+                    return Err(self.truncated(what).into());
                 }
                 info.truncated.get_or_insert(what);
                 break;
@@ -210,13 +211,14 @@ impl Bag {
             progress(at);
         }
         if info.truncated.is_none() && info.chunks != self.chunk_count as usize {
-            return Err(self.corrupt(
+            return Err(BagError::from(self.corrupt(
                 at,
                 format!(
                     "the bag header announces {} chunks but the chunk section holds {}",
                     self.chunk_count, info.chunks
                 ),
-            ));
+            ))
+            .into());
         }
         Ok(info)
     }
@@ -252,12 +254,12 @@ impl Bag {
         Ok(buf)
     }
 
-    fn walk_records(
+    fn walk_records<E: From<BagError>>(
         &mut self,
         data: &[u8],
         chunk: Option<u64>,
-        visit: &mut impl FnMut(&BTreeMap<u32, Connection>, Message<'_>) -> Result<(), BagError>,
-    ) -> Result<(), BagError> {
+        visit: &mut impl FnMut(&BTreeMap<u32, Connection>, Message<'_>) -> Result<(), E>,
+    ) -> Result<(), E> {
         let chunk_at = chunk.unwrap_or(0);
         let mut pos = 0usize;
         while pos < data.len() {
