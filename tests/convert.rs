@@ -330,11 +330,13 @@ fn recon_rows_are_copied_at_its_rate_and_resampled_or_cut_when_asked() {
         .path()
         .join("recon/jackal_2019-08-02-16-23-30_0_r00/39.jpg");
     assert_eq!(image::image_dimensions(&f).unwrap(), (32, 24));
-    // Opaque elements and variable-length uint8 read like fixed-length strings (the vlen file
-    // has 8 rows, fewer than one sample needs).
+    // Opaque elements and variable-length uint8 read like fixed-length strings; decoded uint8
+    // [T, H, W, 3] frames are encoded as JPEG (the last two files have 8 rows, fewer than one
+    // sample needs).
     for (file, traj, rows) in [
         ("opaque/opaque_0.hdf5", "opaque_0", 24),
         ("vlen/vlen_0.hdf5", "vlen_0", 8),
+        ("decoded/decoded_0.hdf5", "decoded_0", 8),
     ] {
         let dir = tempfile::tempdir().unwrap();
         let input = fixture(&format!("recon/{file}"));

@@ -308,6 +308,7 @@ def recon(expected):
     os.makedirs(os.path.join(rdir, "recon_release"))
     os.makedirs(os.path.join(rdir, "opaque"))
     os.makedirs(os.path.join(rdir, "vlen"))
+    os.makedirs(os.path.join(rdir, "decoded"))
 
     def write(path, xy, yaw, kind="S"):
         n = len(xy)
@@ -315,6 +316,8 @@ def recon(expected):
         with h5py.File(path, "w", track_order=False) as f:
             if kind == "S":
                 arr = np.array(imgs)  # fixed-length byte strings, NUL-padded: RECON's layout
+            elif kind == "decoded":
+                arr = np.array([np.full((6, 8, 3), colour(k), np.uint8) for k in range(n)])  # [T, H, W, 3]
             elif kind == "vlen":
                 arr = np.empty(n, dtype=h5py.vlen_dtype(np.uint8))
                 for k, b in enumerate(imgs):
@@ -323,7 +326,8 @@ def recon(expected):
                 width = max(len(b) for b in imgs)
                 arr = np.array([b.ljust(width, b"\0") for b in imgs]).astype(f"V{width}")
             kw = dict(compression="gzip", compression_opts=4, track_times=False)
-            f.create_dataset("images/rgb_left", data=arr, chunks=(min(8, n),), **kw)
+            chunks = (min(8, n),) + arr.shape[1:]
+            f.create_dataset("images/rgb_left", data=arr, chunks=chunks, **kw)
             if kind == "S":  # the right camera, as in RECON (a reader must pick rgb_left)
                 f.create_dataset("images/rgb_right", data=arr, chunks=(min(8, n),), **kw)
             pos = np.concatenate([np.asarray(xy, np.float64), np.zeros((n, 1))], axis=1)
@@ -343,6 +347,7 @@ def recon(expected):
     o_xy = [(0.0, 0.3 * k) for k in range(24)]
     write(os.path.join(rdir, "opaque", "opaque_0.hdf5"), o_xy, [math.pi / 2] * 24, kind="V")
     write(os.path.join(rdir, "vlen", "vlen_0.hdf5"), o_xy[:8], [math.pi / 2] * 8, kind="vlen")
+    write(os.path.join(rdir, "decoded", "decoded_0.hdf5"), o_xy[:8], [math.pi / 2] * 8, kind="decoded")
 
     def odom(stamps, xy, yaw):
         return [(s[1], p[0], p[1], y) for s, p, y in zip(stamps, xy, yaw)]

@@ -514,18 +514,20 @@ fn write_frames(scans: &[Scan], jobs: &[Job], o: &ImageOptions) -> Result<(), Co
             };
             for j in group {
                 let owned;
-                let bytes = match &data {
-                    Some(d) => &d[j.at.start..j.at.start + j.at.len],
-                    None => {
-                        owned = s.bag.read_unchunked(j.at)?;
-                        &owned[..]
-                    }
-                };
                 let bad = |message: String| ConvertError::BadMessage {
                     path: s.bag.path().to_owned(),
                     topic: s.image_topic.clone(),
                     index: j.index,
                     message,
+                };
+                let bytes = match &data {
+                    Some(d) => d
+                        .get(j.at.start..j.at.start + j.at.len)
+                        .ok_or_else(|| bad("the bag changed since it was first read".into()))?,
+                    None => {
+                        owned = s.bag.read_unchunked(j.at)?;
+                        &owned[..]
+                    }
                 };
                 let (_, img) = msgs::image(&s.image_type, bytes).map_err(bad)?;
                 imaging::write_frame(&j.path, &img, o).map_err(|message| ConvertError::Write {

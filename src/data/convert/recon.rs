@@ -139,7 +139,14 @@ pub fn read_file(path: &Path) -> Result<ReconFile, ConvertError> {
             ))
         }
     };
-    let cols = pos.len() / t.max(1);
+    let cols = shape[1] as usize;
+    if pos.len() != t * cols {
+        return Err(field_err(
+            path,
+            POSITION,
+            format!("{} values for shape {shape:?}", pos.len()),
+        ));
+    }
     let position: Vec<[f64; 2]> = (0..t).map(|i| [pos[i * cols], pos[i * cols + 1]]).collect();
     let yaw_ds = dataset(YAW)?;
     let yshape = yaw_ds.shape().map_err(|e| field_err(path, YAW, e))?;
@@ -217,11 +224,17 @@ fn read_images(
                 .collect::<Result<_, _>>()
                 .map(Frames::Encoded)
         }
-        (Datatype::FixedPoint { size: 1, .. }, [_, h, w, 3]) => Ok(Frames::Rgb {
-            width: *w as u32,
-            height: *h as u32,
-            data: raw()?,
-        }),
+        (Datatype::FixedPoint { size: 1, .. }, [t, h, w, 3]) => {
+            let data = raw()?;
+            if data.len() as u64 != t * h * w * 3 {
+                return Err(err(format!("{} bytes for shape {shape:?}", data.len())));
+            }
+            Ok(Frames::Rgb {
+                width: *w as u32,
+                height: *h as u32,
+                data,
+            })
+        }
         _ => Err(err(format!(
             "elements of {dt:?} in shape {shape:?}: expected [T] fixed-length byte strings, \
              opaque elements or variable-length uint8 holding encoded images, or uint8 \
@@ -259,10 +272,11 @@ impl GlobalHeap<'_> {
                 .try_into()
                 .expect("4 bytes"),
         ) as u64;
-        if self.file.get(addr..addr + 4) != Some(b"GCOL".as_slice()) {
+        if self.file.get(addr..addr.saturating_add(4)) != Some(b"GCOL".as_slice()) {
             return Err(format!("no global heap collection at byte {addr}"));
         }
-        let end = addr + self.uint(addr + 8, self.length_size)? as usize;
+        let size = self.uint(addr + 8, self.length_size)? as usize;
+        let end = addr.saturating_add(size).min(self.file.len());
         let mut at = addr + 8 + self.length_size;
         // Objects: index u16, reference count u16, 4 reserved, size, data padded to 8 bytes.
         while at + 8 + self.length_size <= end {
@@ -273,12 +287,12 @@ impl GlobalHeap<'_> {
                 break; // free space
             }
             if id == index {
-                if len > size || data + len > self.file.len() {
+                if len > size || data.saturating_add(len) > self.file.len() {
                     return Err(format!("heap object {index} is shorter than {len} bytes"));
                 }
                 return Ok(self.file[data..data + len].to_vec());
             }
-            at = data + size.div_ceil(8) * 8;
+            at = data.saturating_add(size.div_ceil(8).saturating_mul(8));
         }
         Err(format!(
             "object {index} not in the global heap collection at byte {addr}"
