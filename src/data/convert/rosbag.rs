@@ -211,14 +211,11 @@ impl Bag {
             progress(at);
         }
         if info.truncated.is_none() && info.chunks != self.chunk_count as usize {
-            return Err(BagError::from(self.corrupt(
-                at,
-                format!(
-                    "the bag header announces {} chunks but the chunk section holds {}",
-                    self.chunk_count, info.chunks
-                ),
-            ))
-            .into());
+            let msg = format!(
+                "the bag header announces {} chunks but the chunk section holds {}",
+                self.chunk_count, info.chunks
+            );
+            return Err(self.corrupt(at, msg).into());
         }
         Ok(info)
     }
@@ -533,6 +530,51 @@ mod tests {
         let mut cut = h.clone();
         cut.truncate(h.len() - 2);
         assert!(parse_fields(&cut).unwrap_err().contains("overruns"));
+    }
+
+    /// A bag of just a bag header announcing `chunks` chunks, its index at the end.
+    fn header_only_bag(chunks: u32) -> Vec<u8> {
+        let mut h = field("op", &[OP_BAG_HEADER]);
+        h.extend(field("conn_count", &0u32.to_le_bytes()));
+        h.extend(field("chunk_count", &chunks.to_le_bytes()));
+        // magic, header length, header (with the 22-byte index_pos field), data length 0
+        let len = (MAGIC.len() + 4 + h.len() + 22 + 4) as u64;
+        h.extend(field("index_pos", &len.to_le_bytes()));
+        let mut b = MAGIC.to_vec();
+        b.extend((h.len() as u32).to_le_bytes());
+        b.extend(h);
+        b.extend(0u32.to_le_bytes());
+        assert_eq!(b.len() as u64, len);
+        b
+    }
+
+    #[test]
+    fn a_missing_chunk_or_a_foreign_file_is_named() {
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join("x.bag");
+        std::fs::write(&path, header_only_bag(0)).unwrap();
+        let mut bag = Bag::open(&path, BagOpen::default()).unwrap();
+        let info = bag.walk(|_, _| Ok::<(), BagError>(()), |_| {}).unwrap();
+        assert_eq!((info.chunks, info.truncated), (0, None));
+        std::fs::write(&path, header_only_bag(2)).unwrap();
+        let mut bag = Bag::open(&path, BagOpen::default()).unwrap();
+        let e = bag
+            .walk(|_, _| Ok::<(), BagError>(()), |_| {})
+            .unwrap_err()
+            .to_string();
+        assert!(
+            e.contains("x.bag") && e.contains("announces 2 chunks"),
+            "{e}"
+        );
+        std::fs::write(&path, b"#ROSBAG V1.2\n").unwrap();
+        let e = Bag::open(&path, BagOpen::default())
+            .err()
+            .unwrap()
+            .to_string();
+        assert!(
+            e.contains("not a ROS 1 bag (v2.0)") && e.contains("V1.2"),
+            "{e}"
+        );
     }
 
     #[test]
