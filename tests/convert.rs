@@ -185,6 +185,34 @@ fn scand_at_its_native_12_hz_follows_the_gnm_rules() {
 }
 
 #[test]
+fn the_record_clock_and_skipping_bad_bags() {
+    let dir = tempfile::tempdir().unwrap();
+    let fwd = fixture("bags/scand/forward_lz4.bag");
+    let depth = fixture("bags/broken/depth.bag");
+    let summary = convert(&[
+        "convert",
+        "rosbag",
+        fwd.to_str().unwrap(),
+        depth.to_str().unwrap(),
+        "--dataset",
+        "scand",
+        "--clock",
+        "record",
+        "--skip-bad",
+        "--out",
+        dir.path().to_str().unwrap(),
+    ]);
+    // Poses held at the receive times, not the header stamps.
+    assert_matches(dir.path(), "scand", &expected("scand_12hz_record_clock"));
+    assert!(
+        summary.contains("skipped")
+            && summary.contains("depth.bag: ")
+            && summary.contains("none of the image topics"),
+        "{summary}"
+    );
+}
+
+#[test]
 fn scand_at_4_hz_keeps_every_third_image_and_gives_spacings_1_and_2() {
     let dir = tempfile::tempdir().unwrap();
     let bags = fixture("bags/scand");

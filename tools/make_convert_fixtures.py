@@ -45,6 +45,8 @@ T = TS.types
 NS = 1_000_000_000
 T0 = 1_600_000_000 * NS  # a realistic epoch for header stamps
 JITTER_MS = [0, 2, -2]
+IMAGE_LATENCY = 40_000_000  # ns from an image's stamp to its record (receive) time
+ODOM_LATENCY = 3_000_000
 
 
 def colour(k):
@@ -127,7 +129,7 @@ def write_bag(path, *, image_topic, odom_topic, image_kind, seconds, camera_hz, 
             msg = T["sensor_msgs/msg/Image"](header=header(k, stamp), height=size[1], width=size[0], encoding=enc,
                                               is_bigendian=0, step=size[0] * 3, data=bgr)
             mtype = "sensor_msgs/msg/Image"
-        records.append((stamp + 15_000_000, "image", TS.serialize_ros1(msg, mtype)))  # received 15 ms later
+        records.append((stamp + IMAGE_LATENCY, "image", TS.serialize_ros1(msg, mtype)))
         images.append((k, stamp))
         k += 1
     for i in range(int(round(seconds * odom_hz))):
@@ -136,7 +138,7 @@ def write_bag(path, *, image_topic, odom_topic, image_kind, seconds, camera_hz, 
             continue
         stamp = T0 + int(round(t * NS)) - 1_000_000
         x, y, yaw = path_fn(t)
-        records.append((stamp + 3_000_000, "odom", TS.serialize_ros1(odometry(i, stamp, x, y, yaw), "nav_msgs/msg/Odometry")))
+        records.append((stamp + ODOM_LATENCY, "odom", TS.serialize_ros1(odometry(i, stamp, x, y, yaw), "nav_msgs/msg/Odometry")))
         odom.append((stamp, x, y, yaw))
     w.open()
     itype = "sensor_msgs/msg/CompressedImage" if image_kind == "compressed" else "sensor_msgs/msg/Image"
@@ -255,8 +257,8 @@ def bags(expected):
     open(os.path.join(bags_dir, "broken", "truncated.bag"), "wb").write(data[:cut_at])
     # Messages of the complete chunks: the writer fills chunks in record-time order.
     end_time = max(c.end_time for c in infos[:keep_chunks])
-    kept_images = [im for im in short[0] if im[1] + 15_000_000 <= end_time]
-    kept_odom = [o for o in short[1] if o[0] + 3_000_000 <= end_time]
+    kept_images = [im for im in short[0] if im[1] + IMAGE_LATENCY <= end_time]
+    kept_odom = [o for o in short[1] if o[0] + ODOM_LATENCY <= end_time]
     assert sum(c.connection_counts.get(image_conn, 0) for c in infos[:keep_chunks]) == len(kept_images)
     unindexed = bytearray(data[: find_index_pos(data)])
     i = unindexed.index(b"index_pos=") + len(b"index_pos=")
@@ -272,6 +274,11 @@ def bags(expected):
             trajectories("scand_gap_bz2", gnm_plan(gap[0], gap[1], rate, 12.0, 0.0))
         case(f"scand_{int(rate)}hz", rate=rate, trajectories=trajs, spacing=spacing(trajs),
              images_before_odometry=sum(1 for im in fwd[0] if im[1] < fwd[1][0][0]))
+    # --clock record: the bag's receive times (images 40 ms, odometry 3 ms after their stamps).
+    rec_images = [(k, t + IMAGE_LATENCY) for k, t in fwd[0]]
+    rec_odom = [(t + ODOM_LATENCY, x, y, yaw) for t, x, y, yaw in fwd[1]]
+    trajs = trajectories("scand_forward_lz4", gnm_plan(rec_images, rec_odom, 12.0, 12.0, 0.0))
+    case("scand_12hz_record_clock", rate=12.0, trajectories=trajs, spacing=spacing(trajs))
     for rate in (12.0, 4.0):
         trajs = trajectories("sacson_reverse_lz4", gnm_plan(rev[0], rev[1], rate, 12.0, 0.75))
         case(f"sacson_{int(rate)}hz", rate=rate, trajectories=trajs, spacing=spacing(trajs))
