@@ -483,6 +483,32 @@ fn missing_topics_unsupported_encodings_and_rates_are_named() {
         e.contains("above the native rate") && e.contains("12.00 Hz"),
         "{e}"
     );
+    let e = fails(&[
+        "convert",
+        "rosbag",
+        s,
+        "--dataset",
+        "scand",
+        "--rate",
+        "5",
+        "--out",
+        o,
+    ]);
+    assert!(
+        e.contains("would give 4.00 Hz") && e.contains("whole number"),
+        "{e}"
+    );
+    let recon = fixture("recon/recon_release");
+    let e = fails(&[
+        "convert",
+        "recon",
+        recon.to_str().unwrap(),
+        "--rate",
+        "3",
+        "--out",
+        o,
+    ]);
+    assert!(e.contains("would give 2.00 Hz"), "{e}");
     let e = fails(&["convert", "rosbag", s, "--dataset", "mystery", "--out", o]);
     assert!(e.contains("--image-topic"), "{e}");
     let e = fails(&[

@@ -363,6 +363,8 @@ pub fn choose_rate(
                 p.display()
             )));
         }
+        rate::check_reachable(*n, rate)
+            .map_err(|m| ConvertError::Invalid(format!("{}: {topic}: {m}", p.display())))?;
     }
     Ok((rate, median))
 }
@@ -568,6 +570,11 @@ mod tests {
         let e = choose_rate(Some(15.0), &n).unwrap_err().to_string();
         assert!(
             e.contains("a.bag") && e.contains("above the native rate"),
+            "{e}"
+        );
+        let e = choose_rate(Some(5.0), &n).unwrap_err().to_string();
+        assert!(
+            e.contains("a.bag") && e.contains("would give 3.99 Hz"),
             "{e}"
         );
         let mixed = vec![n[0].clone(), (PathBuf::from("c.bag"), "/cam".into(), 30.0)];

@@ -102,6 +102,38 @@ pub fn native_rate_hz(stamps: &[StampNs]) -> Option<f64> {
     Some(NS * normal.len() as f64 / normal.iter().sum::<f64>())
 }
 
+/// The rate the GNM rule really gives from a steady camera at `native_hz` when asked for
+/// `rate_hz`: it keeps every ⌈native/rate − ¼⌉-th image, so 12 Hz → 5 Hz gives 4 Hz.
+pub fn effective_rate_hz(native_hz: f64, rate_hz: f64) -> f64 {
+    if rate_hz >= native_hz * 0.98 {
+        native_hz
+    } else {
+        native_hz / (native_hz / rate_hz - 0.25).ceil().max(1.0)
+    }
+}
+
+/// An error unless the GNM rule gives `rate_hz` (within 2 %) from `native_hz`, listing the
+/// rates it can give.
+pub fn check_reachable(native_hz: f64, rate_hz: f64) -> Result<(), String> {
+    let got = effective_rate_hz(native_hz, rate_hz);
+    if (got / rate_hz - 1.0).abs() <= 0.02 {
+        return Ok(());
+    }
+    let options: Vec<String> = (1..=6)
+        .map(|k| {
+            format!("{:.2}", native_hz / k as f64)
+                .trim_end_matches('0')
+                .trim_end_matches('.')
+                .to_string()
+        })
+        .collect();
+    Err(format!(
+        "--rate {rate_hz} Hz from a {native_hz:.2} Hz camera would give {got:.2} Hz (the GNM \
+         rule keeps whole frames); use the native rate divided by a whole number: {} Hz, …",
+        options.join(", ")
+    ))
+}
+
 /// Plan the frames of one recording: `images` are (header stamp, caller's index), `odom` the
 /// odometry poses, both in any order.
 pub fn plan(images: &[(StampNs, usize)], odom: &[Pose2], o: &PlanOptions) -> Plan {
@@ -280,6 +312,22 @@ mod tests {
         assert_eq!(at4.drops.downsampled, 40);
         let at2 = plan(&imgs, &odom, &opts(2.0));
         assert_eq!(at2.pieces[0].len(), 10);
+    }
+
+    #[test]
+    fn only_whole_frame_rates_are_reachable() {
+        assert_eq!(effective_rate_hz(12.0, 4.0), 4.0);
+        assert_eq!(effective_rate_hz(12.0, 5.0), 4.0);
+        assert_eq!(effective_rate_hz(12.0, 12.1), 12.0);
+        assert!(check_reachable(12.0, 2.4).is_ok() && check_reachable(11.98, 4.0).is_ok());
+        let e = check_reachable(12.0, 5.0).unwrap_err();
+        assert!(
+            e.contains("4.00 Hz") && e.contains("12, 6, 4, 3, 2.4, 2"),
+            "{e}"
+        );
+        // The plan agrees: 12 Hz asked for 5 Hz keeps every third image.
+        let (imgs, odom) = drive(5.0);
+        assert_eq!(plan(&imgs, &odom, &opts(5.0)).pieces[0].len(), 20);
     }
 
     #[test]

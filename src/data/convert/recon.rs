@@ -315,6 +315,7 @@ pub fn convert(a: &ReconArgs) -> Result<Summary, ConvertError> {
             a.native_rate
         )));
     }
+    rate::check_reachable(a.native_rate, rate_hz).map_err(ConvertError::Invalid)?;
     let r = a.out.resolve(rate_hz, END_SLACK_S)?;
     output::refuse_existing(&a.out.out, &a.dataset, a.out.force)?;
     let inputs = find_inputs(&a.inputs, &["hdf5", "h5"])?;
