@@ -7,6 +7,7 @@ use std::time::Instant;
 use burn::tensor::Device;
 
 pub fn backends() -> Vec<(String, Device)> {
+    vista::backend::tune_allocator();
     let list = std::env::var("VISTA_BENCH_BACKENDS").unwrap_or_else(|_| "flex,ndarray".into());
     list.split(',')
         .map(|b| {

@@ -2,6 +2,28 @@
 
 use burn::tensor::{Device, DeviceType};
 
+/// Keeps freed tensor buffers in the process heap instead of returning them to the kernel.
+///
+/// glibc serves allocations above its mmap threshold (128 KiB at first, adapting upward to
+/// 32 MiB) with fresh `mmap`s and trims the heap top back to the kernel on free, so every op's
+/// output buffer is faulted in and zeroed page by page: about 15 % of a training step in
+/// kernel page-fault code on this machine. With the threshold at glibc's maximum (32 MiB, above
+/// every activation of the paper-size model at batch 5) and trimming off, the buffers are
+/// reused. Measured with `cargo bench --bench model`: inference at batch 5 3.99 → 3.24 s.
+/// Peak memory is unchanged; the heap just does not shrink after the peak. Other platforms
+/// keep their allocator's defaults, and so does a process with `VISTA_DEFAULT_MALLOC` set.
+pub fn tune_allocator() {
+    if std::env::var_os("VISTA_DEFAULT_MALLOC").is_some() {
+        return;
+    }
+    #[cfg(all(target_os = "linux", target_env = "gnu"))]
+    // SAFETY: mallopt only sets allocator parameters; it is called before other threads start.
+    unsafe {
+        libc::mallopt(libc::M_MMAP_THRESHOLD, 32 << 20);
+        libc::mallopt(libc::M_TRIM_THRESHOLD, i32::MAX);
+    }
+}
+
 /// The compute backends a user can pick with `--backend`.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default, serde::Serialize, serde::Deserialize)]
 #[serde(rename_all = "lowercase")]

@@ -166,7 +166,9 @@ fn sim_preset_drives_many_worlds_and_scenario_routes() {
         "{seeds:?}"
     );
     assert_eq!(seeds.iter().collect::<BTreeSet<_>>().len(), 3);
-    // traj_0000 and traj_0003 drive route world 0 (a sharp turn) from its start.
+    // traj_0000 and traj_0003 drive route world 0 (a sharp turn) from its start, after
+    // standing still there for 1–4 s (8–32 frames at 8 Hz): a deployed robot starts from rest.
+    assert_eq!(slow.start_wait_s, (1.0, 4.0));
     let cfg = ScenarioConfig {
         drive: slow.drive.clone(),
         loop_laps: 1,
@@ -177,12 +179,23 @@ fn sim_preset_drives_many_worlds_and_scenario_routes() {
         let traj =
             vista::data::trajectory::Trajectory::load(&root.join("sim_slow").join(t)).unwrap();
         assert_eq!(traj.len(), 40, "{t}: the route is cut at --frames");
-        for (p, q) in traj.positions.iter().zip(&sc.recording) {
+        let start = sc.recording[0];
+        let wait = traj
+            .positions
+            .iter()
+            .zip(&traj.yaws)
+            .take_while(|(p, &yaw)| p[0] == start.x && p[1] == start.y && yaw == start.yaw)
+            .count()
+            - 1;
+        assert!((8..=32).contains(&wait), "{t}: waits {wait} frames");
+        let driven = &traj.positions[wait..];
+        for (p, q) in driven.iter().zip(&sc.recording) {
             assert!(
                 (p[0] - q.x).abs() < 1e-9 && (p[1] - q.y).abs() < 1e-9,
                 "{t}"
             );
         }
+        assert_ne!(sc.recording[1], start, "the recording itself starts moving at once");
     }
     // Generated buildings: world 0 keeps the one-world seed, the others get their own.
     let wander = &specs[3];

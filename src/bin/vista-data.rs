@@ -107,6 +107,7 @@ macro_rules! out {
 }
 
 fn main() -> ExitCode {
+    vista::backend::tune_allocator();
     let cli = Cli::parse();
     match run(cli) {
         Ok(code) => code,

@@ -140,6 +140,7 @@ fn scale(args: ScaleArgs) -> Result<()> {
 }
 
 fn main() -> ExitCode {
+    vista::backend::tune_allocator();
     let cli = Cli::parse();
     let result = match cli.command {
         Command::ScaleConsistency(a) => scale(a),

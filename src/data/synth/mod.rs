@@ -116,6 +116,10 @@ pub struct DatasetSpec {
     pub trajectories: usize,
     /// The rate below which the loader should not subsample (`min_rate_hz`).
     pub min_rate_hz: f64,
+    /// Seconds (uniform in the range) a route recording stands still before it drives off. A
+    /// deployed robot starts from rest, so its first contexts are identical frames with zero
+    /// history; without such starts in training, VISTA sees a zero history only at stops.
+    pub start_wait_s: (f64, f64),
 }
 
 impl DatasetSpec {
@@ -228,6 +232,7 @@ pub fn preset_specs(preset: Preset) -> (Vec<DatasetSpec>, Camera) {
             drive: slow,
             trajectories: traj[0],
             min_rate_hz: 2.0,
+            start_wait_s: (0.0, 0.0),
         },
         DatasetSpec {
             name: "synth_mid".into(),
@@ -236,6 +241,7 @@ pub fn preset_specs(preset: Preset) -> (Vec<DatasetSpec>, Camera) {
             drive: mid,
             trajectories: traj[1],
             min_rate_hz: 2.0,
+            start_wait_s: (0.0, 0.0),
         },
         DatasetSpec {
             name: "synth_fast".into(),
@@ -244,6 +250,7 @@ pub fn preset_specs(preset: Preset) -> (Vec<DatasetSpec>, Camera) {
             drive: fast,
             trajectories: traj[2],
             min_rate_hz: 2.0,
+            start_wait_s: (0.0, 0.0),
         },
     ];
     (specs, cam)
@@ -288,6 +295,9 @@ fn sim_specs() -> (Vec<DatasetSpec>, Camera) {
         drive,
         trajectories,
         min_rate_hz: 2.0,
+        // Up to 4 s: at 8 Hz and the largest spacing (4) a context spans 2 s, so some
+        // contexts lie wholly in the wait and others straddle the drive-off.
+        start_wait_s: (1.0, 4.0),
     };
     let specs = vec![
         spec("sim_slow", Worlds::Routes(50), route(0.15, 8.0), 50),
@@ -361,7 +371,11 @@ impl Place {
     ) -> anyhow::Result<Vec<Pose>> {
         match (self, planner) {
             (Self::Route(sc), _) => {
-                let mut poses = sc.recording.clone();
+                let (lo, hi) = spec.start_wait_s;
+                let wait = if hi > 0.0 { rng.uniform(lo, hi) } else { 0.0 };
+                let n = (wait * spec.drive.rate_hz).round() as usize;
+                let mut poses = vec![sc.recording[0]; n];
+                poses.extend_from_slice(&sc.recording);
                 poses.truncate(spec.drive.frames.max(2));
                 Ok(poses)
             }
