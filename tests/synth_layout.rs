@@ -195,7 +195,10 @@ fn sim_preset_drives_many_worlds_and_scenario_routes() {
                 "{t}"
             );
         }
-        assert_ne!(sc.recording[1], start, "the recording itself starts moving at once");
+        assert_ne!(
+            sc.recording[1], start,
+            "the recording itself starts moving at once"
+        );
     }
     // Generated buildings: world 0 keeps the one-world seed, the others get their own.
     let wander = &specs[3];
