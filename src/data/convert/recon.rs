@@ -422,17 +422,7 @@ fn convert_file(
         })
         .collect();
     let plan = rate::plan(&images, &odom, opts);
-    // GNM: the file name up to its first dot.
-    let stem = path
-        .file_name()
-        .map(|n| {
-            n.to_string_lossy()
-                .split('.')
-                .next()
-                .unwrap_or("")
-                .to_string()
-        })
-        .unwrap_or_default();
+    let stem = stem(path);
     let single = plan.pieces.len() == 1;
     for (k, piece) in plan.pieces.iter().enumerate() {
         let name = if single {
