@@ -14,5 +14,6 @@ pub mod nav;
 pub mod plot;
 pub mod preprocess;
 pub mod rng;
+pub mod ros2;
 pub mod sim;
 pub mod train;

@@ -1,0 +1,12 @@
+//! ROS 2 interoperability without a ROS install: the CDR wire encoding ([`cdr`]) and the
+//! messages a navigation node exchanges with a robot ([`msgs`]), checked against an outside
+//! implementation (the `rosbags` serializers) by committed fixtures.
+
+pub mod cdr;
+pub mod msgs;
+
+pub use cdr::{CdrError, CDR_LE};
+pub use msgs::{
+    Bool, CompressedImage, Float32MultiArray, Header, Image, Message, MultiArrayDimension,
+    Odometry, Quaternion, Time, Twist, Vector3,
+};
