@@ -263,3 +263,95 @@ fn odometry_fixture_reads_as_a_planar_pose() {
     assert_eq!(odom.header.frame_id, "odom");
     assert_eq!(odom.child_frame_id, "base");
 }
+
+// ---- the messages in the project's terms (vista::ros2::robot) ----
+
+use vista::nav::Velocity;
+use vista::ros2::robot;
+
+#[test]
+fn raw_images_decode_by_encoding_and_step() {
+    let rgb = robot::image_rgb(&Image::decode(&cdr("image_rgb8")).unwrap()).unwrap();
+    assert_eq!(rgb.dimensions(), (4, 3));
+    // data[i] = 7·i; pixel (1, 2) starts at byte 2·12 + 1·3 = 27.
+    assert_eq!(rgb.get_pixel(1, 2).0, [189, 196, 203]);
+    // bgr8, 3 wide with rows of 11 bytes (2 of padding), data[i] = 21 − i: pixel (2, 1)
+    // starts at byte 11 + 6 = 17, stored [4, 3, 2] as b, g, r.
+    let bgr = Image::decode(&cdr("image_bgr8_padded_rows")).unwrap();
+    let img = robot::image_rgb(&bgr).unwrap();
+    assert_eq!(img.dimensions(), (3, 2));
+    assert_eq!(img.get_pixel(2, 1).0, [2, 3, 4]);
+    assert_eq!(img.get_pixel(0, 0).0, [19, 20, 21]);
+
+    let mut short = bgr.clone();
+    short.data.pop();
+    let e = robot::image_rgb(&short).unwrap_err();
+    assert!(e.contains("`data` has 21 bytes"), "{e}");
+    let depth = Image {
+        encoding: "16UC1".into(),
+        ..bgr.clone()
+    };
+    let e = robot::image_rgb(&depth).unwrap_err();
+    assert!(e.contains("`encoding` \"16UC1\""), "{e}");
+    let empty = Image { width: 0, ..bgr };
+    assert!(robot::image_rgb(&empty).unwrap_err().contains("empty"));
+}
+
+#[test]
+fn compressed_images_decode_and_broken_ones_are_refused() {
+    let jpeg = CompressedImage::decode(&cdr("compressed_jpeg")).unwrap();
+    assert_eq!(robot::compressed_rgb(&jpeg).unwrap().dimensions(), (8, 6));
+    // Three bytes of a JPEG header are not an image.
+    let cut = CompressedImage::decode(&cdr("compressed_empty_frame_id")).unwrap();
+    let e = robot::compressed_rgb(&cut).unwrap_err();
+    assert!(e.starts_with("`data` (3 bytes)"), "{e}");
+}
+
+#[test]
+fn odometry_to_pose_refuses_degenerate_values() {
+    let odom = Odometry::decode(&cdr("odometry")).unwrap();
+    let pose = robot::odometry_pose(&odom).unwrap();
+    assert_eq!((pose.x, pose.y), (1.5, -2.25));
+    assert!((pose.yaw - std::f32::consts::FRAC_PI_4).abs() < 1e-6);
+    let zeroed = Odometry {
+        orientation: Quaternion {
+            x: 0.0,
+            y: 0.0,
+            z: 0.0,
+            w: 0.0,
+        },
+        ..odom.clone()
+    };
+    let e = robot::odometry_pose(&zeroed).unwrap_err();
+    assert!(e.contains("`pose.pose.orientation`"), "{e}");
+    let mut nan = odom;
+    nan.position.y = f64::NAN;
+    assert!(robot::odometry_pose(&nan)
+        .unwrap_err()
+        .contains("`pose.pose.position`"));
+}
+
+#[test]
+fn published_messages_are_the_reference_bytes() {
+    assert_eq!(robot::stop().encode().unwrap(), cdr("twist_zero"));
+    assert_eq!(
+        robot::reached_goal(true).encode().unwrap(),
+        cdr("bool_true")
+    );
+    assert_eq!(
+        robot::reached_goal(false).encode().unwrap(),
+        cdr("bool_false")
+    );
+    // The waypoint case holds these f32 values exactly.
+    let w = robot::waypoint([0.1, -0.05, 0.99875, -0.0499792]);
+    assert_eq!(w.encode().unwrap(), cdr("waypoint"));
+    let t = robot::twist(Velocity {
+        v: 0.25,
+        omega: -0.5,
+    });
+    assert_eq!((t.linear.x, t.angular.z), (0.25, -0.5));
+    assert_eq!(
+        (t.linear.y, t.linear.z, t.angular.x, t.angular.y),
+        (0.0, 0.0, 0.0, 0.0)
+    );
+}
