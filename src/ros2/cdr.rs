@@ -5,7 +5,8 @@
 //! the NUL; sequences are a `u32` count then the elements; fixed arrays have no count.
 //!
 //! We always write little-endian (`00 01 00 00`); we read both byte orders, because the header
-//! says which one the sender used.
+//! says which one the sender used. The header's two option bytes are ignored: writers may put
+//! the count of padding bytes at the end there, and up to 3 trailing bytes are accepted anyway.
 
 use std::fmt;
 
