@@ -16,10 +16,10 @@ use rayon::prelude::*;
 
 use super::imaging::{self, check_supported, ImageOptions};
 use super::msgs::{self, Pose2, StampNs};
-use super::output::{self, Entry, Staging};
+use super::output::{self, Staging};
 use super::rate::{self, native_rate_hz, PlanOptions};
 use super::rosbag::{Bag, BagOpen, MessageRef};
-use super::{bar, find_inputs, measured_spacing, ConvertError, Drops, OutputArgs, Summary};
+use super::{bar, find_inputs, finish, ConvertError, Converted, Drops, OutputArgs, Summary};
 use crate::data::config::SampleConfig;
 
 /// Which clock orders and spaces the messages.
@@ -470,32 +470,21 @@ pub fn convert(a: &RosbagArgs) -> Result<Summary, ConvertError> {
         )));
     }
     write_frames(&scans, &jobs, &a.out.image_options(p.crop, p.resize))?;
-    let entry = Entry {
-        processed_rate_hz: rate_hz,
-        min_rate_hz: r.min_rate_hz,
-        metric_waypoint_spacing: measured_spacing(&pieces_all),
-        end_slack_s: r.end_slack_s,
-    };
-    let spacings = entry.dataset_config(&a.dataset).spacings();
-    let data_config = staging.finish(&entry, a.out.seed, a.out.train_fraction)?;
-    let frames = jobs.len();
-    Ok(Summary {
-        dataset: a.dataset.clone(),
-        out: a.out.out.clone(),
-        inputs: inputs.len(),
-        skipped,
-        truncated,
-        native_rate_hz: native_hz,
-        rate_hz,
-        trajectories: pieces_all.len(),
-        frames,
-        hours: frames as f64 / rate_hz / 3600.0,
-        metric_waypoint_spacing: entry.metric_waypoint_spacing,
-        spacings,
-        drops,
-        data_config,
-        seconds: start.elapsed().as_secs_f64(),
-    })
+    finish(
+        staging,
+        &a.out,
+        &a.dataset,
+        &r,
+        Converted {
+            inputs: inputs.len(),
+            skipped,
+            truncated,
+            native_rate_hz: native_hz,
+            pieces: pieces_all,
+            drops,
+        },
+        start,
+    )
 }
 
 /// Pass 2: decode and write every kept image, one chunk per task.

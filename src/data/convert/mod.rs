@@ -219,6 +219,54 @@ impl OutputArgs {
     }
 }
 
+/// What a converter gathered before writing its dataset's entry.
+pub struct Converted {
+    pub inputs: usize,
+    pub skipped: Vec<(PathBuf, String)>,
+    pub truncated: Vec<(PathBuf, String)>,
+    pub native_rate_hz: f64,
+    pub pieces: Vec<Vec<rate::Frame>>,
+    pub drops: Drops,
+}
+
+/// The end both converters share once every trajectory is staged: the data-config entry with
+/// the measured spacing, the split and the rename into place, and the summary.
+pub fn finish(
+    staging: output::Staging,
+    out: &OutputArgs,
+    dataset: &str,
+    r: &Resolved,
+    c: Converted,
+    start: std::time::Instant,
+) -> Result<Summary, ConvertError> {
+    let entry = output::Entry {
+        processed_rate_hz: r.rate_hz,
+        min_rate_hz: r.min_rate_hz,
+        metric_waypoint_spacing: measured_spacing(&c.pieces),
+        end_slack_s: r.end_slack_s,
+    };
+    let spacings = entry.dataset_config(dataset).spacings();
+    let data_config = staging.finish(&entry, out.seed, out.train_fraction)?;
+    let frames: usize = c.pieces.iter().map(Vec::len).sum();
+    Ok(Summary {
+        dataset: dataset.to_owned(),
+        out: out.out.clone(),
+        inputs: c.inputs,
+        skipped: c.skipped,
+        truncated: c.truncated,
+        native_rate_hz: c.native_rate_hz,
+        rate_hz: r.rate_hz,
+        trajectories: c.pieces.len(),
+        frames,
+        hours: frames as f64 / r.rate_hz / 3600.0,
+        metric_waypoint_spacing: entry.metric_waypoint_spacing,
+        spacings,
+        drops: c.drops,
+        data_config,
+        seconds: start.elapsed().as_secs_f64(),
+    })
+}
+
 /// What a conversion did.
 #[derive(Debug, Clone, Serialize)]
 pub struct Summary {

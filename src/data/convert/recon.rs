@@ -18,9 +18,9 @@ use rayon::prelude::*;
 
 use super::imaging::{self, ImageOptions};
 use super::msgs::{ImageMsg, Pose2, StampNs};
-use super::output::{self, Entry, Staging};
+use super::output::{self, Staging};
 use super::rate::{self, PlanOptions};
-use super::{bar, find_inputs, measured_spacing, ConvertError, Drops, OutputArgs, Summary};
+use super::{bar, find_inputs, finish, ConvertError, Converted, Drops, OutputArgs, Summary};
 use crate::data::config::SampleConfig;
 
 pub const IMAGES: &str = "images/rgb_left";
@@ -360,32 +360,21 @@ pub fn convert(a: &ReconArgs) -> Result<Summary, ConvertError> {
             r.min_frames
         )));
     }
-    let entry = Entry {
-        processed_rate_hz: rate_hz,
-        min_rate_hz: r.min_rate_hz,
-        metric_waypoint_spacing: measured_spacing(&pieces_all),
-        end_slack_s: r.end_slack_s,
-    };
-    let spacings = entry.dataset_config(&a.dataset).spacings();
-    let data_config = staging.finish(&entry, a.out.seed, a.out.train_fraction)?;
-    let frames: usize = pieces_all.iter().map(Vec::len).sum();
-    Ok(Summary {
-        dataset: a.dataset.clone(),
-        out: a.out.out.clone(),
-        inputs: inputs.len(),
-        skipped,
-        truncated: Vec::new(),
-        native_rate_hz: a.native_rate,
-        rate_hz,
-        trajectories: pieces_all.len(),
-        frames,
-        hours: frames as f64 / rate_hz / 3600.0,
-        metric_waypoint_spacing: entry.metric_waypoint_spacing,
-        spacings,
-        drops,
-        data_config,
-        seconds: start.elapsed().as_secs_f64(),
-    })
+    finish(
+        staging,
+        &a.out,
+        &a.dataset,
+        &r,
+        Converted {
+            inputs: inputs.len(),
+            skipped,
+            truncated: Vec::new(),
+            native_rate_hz: a.native_rate,
+            pieces: pieces_all,
+            drops,
+        },
+        start,
+    )
 }
 
 type Pieces = Vec<Vec<rate::Frame>>;
