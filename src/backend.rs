@@ -9,7 +9,7 @@ use burn::tensor::{Device, DeviceType};
 /// output buffer is faulted in and zeroed page by page: about 15 % of a training step in
 /// kernel page-fault code on this machine. With the threshold at glibc's maximum (32 MiB, above
 /// every activation of the paper-size model at batch 5) and trimming off, the buffers are
-/// reused. Measured with `cargo bench --bench model`: inference at batch 5 3.99 → 3.24 s.
+/// reused. Measured with `cargo bench --bench model`: inference at batch 5 3.81 → 3.35 s.
 /// Peak memory is unchanged; the heap just does not shrink after the peak. Other platforms
 /// keep their allocator's defaults, and so does a process with `VISTA_DEFAULT_MALLOC` set.
 pub fn tune_allocator() {
