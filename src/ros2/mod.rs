@@ -3,6 +3,7 @@
 //! implementation, the `rosbags` serializers, by committed fixtures), and their conversion to
 //! and from the project's frames, poses and commands ([`robot`]).
 
+pub mod bridge;
 pub mod cdr;
 pub mod msgs;
 pub mod robot;
