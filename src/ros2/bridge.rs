@@ -19,6 +19,7 @@ use std::io::{BufRead, BufReader, BufWriter, Read, Write};
 use std::os::unix::process::CommandExt;
 use std::path::{Path, PathBuf};
 use std::process::{Child, ChildStdin, Command, Stdio};
+use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::mpsc::{self, Receiver, RecvTimeoutError};
 use std::sync::{Arc, Mutex};
 use std::thread::JoinHandle;
@@ -193,6 +194,8 @@ pub struct Bridge {
     pending: RefCell<VecDeque<Received>>,
     dead: RefCell<Option<String>>,
     stderr: Arc<Mutex<String>>,
+    /// Set when the bridge's stderr reached EOF.
+    stderr_done: Arc<AtomicBool>,
     threads: Vec<JoinHandle<()>>,
     zid: String,
     publishers: usize,
@@ -264,6 +267,8 @@ impl Bridge {
         let subscribers = cfg.subscribers.len();
         let stderr = Arc::new(Mutex::new(String::new()));
         let tail = stderr.clone();
+        let stderr_done = Arc::new(AtomicBool::new(false));
+        let done = stderr_done.clone();
         let threads = vec![
             std::thread::spawn(move || read_frames(BufReader::new(stdout), subscribers, tx)),
             std::thread::spawn(move || {
@@ -279,6 +284,7 @@ impl Bridge {
                         t.drain(..cut);
                     }
                 }
+                done.store(true, Ordering::Release);
             }),
         ];
         let mut bridge = Bridge {
@@ -291,6 +297,7 @@ impl Bridge {
             pending: RefCell::new(VecDeque::new()),
             dead: RefCell::new(None),
             stderr,
+            stderr_done,
             threads,
             zid: String::new(),
             publishers: cfg.publishers.len(),
@@ -407,8 +414,11 @@ impl Bridge {
         }
         match self.rx.recv_timeout(timeout) {
             Ok(Event::Closed(why)) => {
-                // Give the stderr reader a moment to collect the bridge's last words.
-                std::thread::sleep(Duration::from_millis(100));
+                // Let the stderr reader collect the bridge's last words (it exits at once).
+                let end = Instant::now() + Duration::from_secs(1);
+                while !self.stderr_done.load(Ordering::Acquire) && Instant::now() < end {
+                    std::thread::sleep(Duration::from_millis(5));
+                }
                 let msg = format!(
                     "{}\n{}",
                     why.unwrap_or_else(|| "it exited (its stdout closed)".into()),
