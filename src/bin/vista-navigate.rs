@@ -23,7 +23,7 @@ use vista::backend::Backend;
 use vista::eval::load_checkpoint;
 use vista::nav::replay::{load_run, replay, ReplayOptions};
 use vista::nav::topomap::{build_topomap, NodeRule, Topomap};
-use vista::nav::{NavConfig, Navigator, VistaPredictor};
+use vista::nav::{NavArgs, Navigator, VistaPredictor};
 
 #[derive(Parser)]
 #[command(
@@ -62,30 +62,8 @@ struct Cli {
     #[arg(long)]
     overwrite: bool,
 
-    /// Deployment parameters (TOML, fields of NavConfig); flags below override it.
-    #[arg(long)]
-    nav_config: Option<PathBuf>,
-    /// r: search radius around the closest node.
-    #[arg(long)]
-    radius: Option<usize>,
-    /// τ: normalized distance at or below which a node counts as reached.
-    #[arg(long)]
-    close_threshold: Option<f32>,
-    /// w: 0-based index of the published waypoint.
-    #[arg(long)]
-    waypoint_index: Option<usize>,
-    /// Goal node (−1 = last).
-    #[arg(long, allow_hyphen_values = true)]
-    goal_node: Option<i64>,
-    /// v_max, m/s.
-    #[arg(long)]
-    max_linear_velocity: Option<f32>,
-    /// ω_max, rad/s.
-    #[arg(long)]
-    max_angular_velocity: Option<f32>,
-    /// f_ctrl, Hz (with v_max gives φ_deploy = v_max / f_ctrl).
-    #[arg(long)]
-    control_rate: Option<f32>,
+    #[command(flatten)]
+    nav: NavArgs,
 
     /// Replay every n-th frame of the run (to match the control rate).
     #[arg(long, default_value_t = 1)]
@@ -99,40 +77,6 @@ struct Cli {
     /// Encode map nodes on first use instead of all at start-up.
     #[arg(long)]
     lazy_map: bool,
-}
-
-fn nav_config(cli: &Cli) -> Result<NavConfig> {
-    let mut cfg = match &cli.nav_config {
-        Some(p) => {
-            let text =
-                std::fs::read_to_string(p).with_context(|| format!("reading {}", p.display()))?;
-            toml::from_str::<NavConfig>(&text).with_context(|| format!("{}", p.display()))?
-        }
-        None => NavConfig::default(),
-    };
-    if let Some(v) = cli.radius {
-        cfg.radius = v;
-    }
-    if let Some(v) = cli.close_threshold {
-        cfg.close_threshold = v;
-    }
-    if let Some(v) = cli.waypoint_index {
-        cfg.waypoint_index = v;
-    }
-    if let Some(v) = cli.goal_node {
-        cfg.goal_node = v;
-    }
-    if let Some(v) = cli.max_linear_velocity {
-        cfg.max_linear_velocity = v;
-    }
-    if let Some(v) = cli.max_angular_velocity {
-        cfg.max_angular_velocity = v;
-    }
-    if let Some(v) = cli.control_rate {
-        cfg.control_rate = v;
-    }
-    cfg.validate()?;
-    Ok(cfg)
 }
 
 fn run(cli: Cli) -> Result<()> {
@@ -163,7 +107,7 @@ fn run(cli: Cli) -> Result<()> {
         .checkpoint
         .as_ref()
         .context("--replay needs --checkpoint model.safetensors")?;
-    let config = nav_config(&cli)?;
+    let config = cli.nav.resolve()?;
     let device = cli.backend.device().map_err(anyhow::Error::msg)?;
     let (model, model_cfg, frames) = load_checkpoint(checkpoint, &device)?;
     let map = Topomap::open(&cli.topomap)?;

@@ -28,9 +28,14 @@ use vista::sim::{Camera, Noise, RobotParams, Scenario, ScenarioKind};
 #[derive(Parser)]
 #[command(
     name = "vista-sim",
-    about = "Closed-loop navigation benchmark in the simulated world (the paper's deployment experiments)"
+    about = "Closed-loop navigation benchmark in the simulated world (the paper's deployment experiments)",
+    args_conflicts_with_subcommands = true,
+    subcommand_negates_reqs = true
 )]
 struct Cli {
+    #[command(subcommand)]
+    cmd: Option<SimCmd>,
+
     /// A model to drive: NAME=PATH or PATH (an exported model.safetensors); repeatable.
     #[arg(long)]
     checkpoint: Vec<String>,
@@ -93,6 +98,185 @@ struct Cli {
     /// Feed rendered pixels instead of JPEG-compressed frames (the map and training data are JPEG).
     #[arg(long)]
     raw_frames: bool,
+}
+
+#[derive(clap::Subcommand)]
+enum SimCmd {
+    /// Write a scenario's recorded drive and its topological map (for a node under test).
+    Map(MapArgs),
+    /// Be a ROS 2 robot: publish camera and odometry in real time, drive under /cmd_vel.
+    Robot(Box<RobotArgs>),
+}
+
+#[derive(clap::Args)]
+struct MapArgs {
+    /// sharp_turn, rooms, loop or door_closed.
+    #[arg(long)]
+    scenario: String,
+    #[arg(long, default_value_t = 0)]
+    seed: u64,
+    /// Output folder: `run/` (the drive) and `topomap/` (the map).
+    #[arg(long)]
+    out: PathBuf,
+    #[arg(long, default_value_t = 0.5)]
+    every_meters: f64,
+    #[arg(long, default_value_t = 160)]
+    width: u32,
+    #[arg(long, default_value_t = 120)]
+    height: u32,
+}
+
+#[derive(clap::Args)]
+struct RobotArgs {
+    /// sharp_turn, rooms, loop or door_closed (doors stay open).
+    #[arg(long)]
+    scenario: String,
+    #[arg(long, default_value_t = 0)]
+    seed: u64,
+    /// Start-pose jitter of this trial index (0: the route's start).
+    #[arg(long, default_value_t = 0)]
+    trial: usize,
+    /// The map the node navigates (`vista-sim map`'s `topomap/`): its goal node's pose is the
+    /// goal the run is judged against.
+    #[arg(long)]
+    topomap: PathBuf,
+    /// Goal node (−1 = last), as the node is told.
+    #[arg(long, default_value_t = -1, allow_hyphen_values = true)]
+    goal_node: i64,
+    #[arg(long, default_value_t = 160)]
+    width: u32,
+    #[arg(long, default_value_t = 120)]
+    height: u32,
+    /// JPEG quality of a compressed camera.
+    #[arg(long, default_value_t = 90)]
+    jpeg_quality: u8,
+    #[arg(long, default_value_t = 10.0)]
+    camera_rate: f64,
+    /// Odometry rate, also the real-time step of the kinematics.
+    #[arg(long, default_value_t = 50.0)]
+    odom_rate: f64,
+    /// End the run after this many seconds.
+    #[arg(long, default_value_t = 120.0)]
+    timeout: f64,
+    /// Success radius around the goal, metres.
+    #[arg(long, default_value_t = 2.0)]
+    success_radius: f64,
+    /// Keep running this long after the node reports the goal.
+    #[arg(long, default_value_t = 1.0)]
+    linger: f64,
+    /// Silence the camera after this many seconds (to test a node's safety stop).
+    #[arg(long)]
+    camera_stops_after: Option<f64>,
+    /// Silence the odometry after this many seconds.
+    #[arg(long)]
+    odom_stops_after: Option<f64>,
+    #[arg(long, default_value_t = 0.2)]
+    robot_radius: f64,
+    /// Write the run's report (outcome, pose, every command received) as JSON here too.
+    #[arg(long)]
+    report: Option<PathBuf>,
+    #[command(flatten)]
+    zenoh: vista::ros2::args::ZenohArgs,
+    #[command(flatten)]
+    topics: vista::ros2::args::TopicArgs,
+}
+
+fn scenario_kind(name: &str) -> Result<ScenarioKind> {
+    name.parse()
+        .map_err(|e: String| anyhow::anyhow!("--scenario: {e}"))
+}
+
+fn write_map(a: MapArgs) -> Result<()> {
+    let scenario = Scenario::new(scenario_kind(&a.scenario)?, a.seed)?;
+    let camera = Camera {
+        width: a.width,
+        height: a.height,
+        ..Camera::demo()
+    };
+    let map = build_map(&scenario, &camera, &a.out, a.every_meters, 90)?;
+    println!(
+        "wrote {} nodes to {} (reference {:.1} m)",
+        map.len(),
+        map.dir.display(),
+        scenario.reference_length()
+    );
+    Ok(())
+}
+
+fn robot(a: RobotArgs) -> Result<()> {
+    use vista::nav::topomap::{TopomapMeta, TOPOMAP_META};
+    use vista::ros2::sim_robot::{robot_topics, run_sim_robot, SimRobotOptions};
+    let scenario = Scenario::new(scenario_kind(&a.scenario)?, a.seed)?;
+    let meta_path = a.topomap.join(TOPOMAP_META);
+    let text = std::fs::read_to_string(&meta_path)
+        .with_context(|| format!("reading {}", meta_path.display()))?;
+    let meta: TopomapMeta =
+        serde_json::from_str(&text).with_context(|| format!("{}", meta_path.display()))?;
+    let goal_index = vista::nav::NavConfig {
+        goal_node: a.goal_node,
+        ..Default::default()
+    }
+    .resolve_goal(meta.poses.len())?;
+    let g = meta.poses[goal_index];
+    let t = a.topics.topics();
+    let (pubs, subs) = robot_topics(
+        &t.camera,
+        t.camera_kind,
+        &t.odom,
+        &t.cmd_vel,
+        &t.reached_goal,
+    );
+    let cfg = a.zenoh.bridge_config("vista_sim_robot", pubs, subs)?;
+    let opts = SimRobotOptions {
+        robot: RobotParams {
+            radius: a.robot_radius,
+            ..RobotParams::default()
+        },
+        camera: Camera {
+            width: a.width,
+            height: a.height,
+            ..Camera::demo()
+        },
+        camera_kind: t.camera_kind,
+        jpeg_quality: a.jpeg_quality,
+        camera_rate_hz: a.camera_rate,
+        odom_rate_hz: a.odom_rate,
+        goal: [g[0], g[1]],
+        success_radius_m: a.success_radius,
+        timeout_s: a.timeout,
+        linger_s: a.linger,
+        camera_stops_after_s: a.camera_stops_after,
+        odom_stops_after_s: a.odom_stops_after,
+    };
+    opts.robot.validate()?;
+    opts.camera.validate()?;
+    let mut bridge = vista::ros2::bridge::Bridge::spawn(cfg)?;
+    eprintln!(
+        "sim robot: {} (seed {}), goal node {goal_index} at ({:.2}, {:.2}); zenoh id {}",
+        scenario.kind,
+        a.seed,
+        g[0],
+        g[1],
+        bridge.zenoh_id()
+    );
+    let start = scenario.start_for_trial(a.trial, a.robot_radius);
+    let seed = vista::rng::mix64(scenario.seed ^ ((a.trial as u64) << 32));
+    let report = run_sim_robot(&mut bridge, &scenario.world, start, seed, &opts)?;
+    bridge.close(std::time::Duration::from_secs(3))?;
+    let json = serde_json::to_string(&report)?;
+    if let Some(p) = &a.report {
+        std::fs::write(p, &json).with_context(|| format!("writing {}", p.display()))?;
+    }
+    eprintln!(
+        "sim robot: {:?} after {:.1} s, {:.2} m from the goal, {:.1} m driven, {} commands",
+        report.stop,
+        report.time_s,
+        report.distance_to_goal_m,
+        report.path_length_m,
+        report.commands.len()
+    );
+    println!("{json}");
+    Ok(())
 }
 
 fn cells(cli: &Cli) -> Result<Vec<Cell>> {
@@ -315,7 +499,13 @@ fn run(cli: Cli) -> Result<()> {
 
 fn main() -> ExitCode {
     vista::backend::tune_allocator();
-    match run(Cli::parse()) {
+    let cli = Cli::parse();
+    let result = match cli.cmd {
+        Some(SimCmd::Map(a)) => write_map(a),
+        Some(SimCmd::Robot(a)) => robot(*a),
+        None => run(cli),
+    };
+    match result {
         Ok(()) => ExitCode::SUCCESS,
         Err(e) => {
             eprintln!("error: {e:#}");

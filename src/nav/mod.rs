@@ -8,6 +8,7 @@
 //!
 //! `nav` needs the model and a map, never the trainer or the data loaders.
 
+pub mod args;
 pub mod cache;
 pub mod controller;
 pub mod navigator;
@@ -18,6 +19,7 @@ pub mod vista;
 use anyhow::{bail, Result};
 use serde::{Deserialize, Serialize};
 
+pub use args::NavArgs;
 pub use cache::{CacheStats, FeatureCache};
 pub use controller::{velocity_command, Velocity};
 pub use navigator::{

@@ -258,6 +258,18 @@ impl<P: Predictor> Navigator<P> {
         Ok(())
     }
 
+    /// Drops the observation context but keeps the closest-node belief: after a sensor gap the
+    /// frames before it are not one control period apart, so the next decision waits for a
+    /// fresh warm-up instead of reading a history step that never happened.
+    pub fn clear_context(&mut self) {
+        self.context.clear();
+    }
+
+    /// Frames in the observation context (k once warmed up).
+    pub fn context_frames(&self) -> usize {
+        self.context.len()
+    }
+
     /// Continues a looped route: the closest-node belief goes back to node 0 and the goal flag is
     /// cleared, keeping the observation context (no new warm-up), so a map recorded over one
     /// lap of a loop can be driven again from where the last lap ended.

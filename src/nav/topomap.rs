@@ -232,6 +232,29 @@ pub fn build_topomap(
     let traj = Trajectory::load(run)
         .map_err(|e| anyhow::anyhow!("recorded run {}: {e}", run.display()))?;
     let frames = pick_nodes(&traj.positions, rule)?;
+    prepare_map_dir(out, overwrite)?;
+    for (node, &f) in frames.iter().enumerate() {
+        let src = traj.image_path(f);
+        let dst = out.join(format!("{node}.{}", traj.image_ext));
+        std::fs::copy(&src, &dst)
+            .with_context(|| format!("copying {} to {}", src.display(), dst.display()))?;
+    }
+    let meta = TopomapMeta {
+        source: run.to_owned(),
+        rule,
+        poses: frames
+            .iter()
+            .map(|&f| [traj.positions[f][0], traj.positions[f][1], traj.yaws[f]])
+            .collect(),
+        frames,
+    };
+    write_meta(out, &meta)?;
+    Ok(meta)
+}
+
+/// Creates `out` for a new map. One that already holds node images is refused unless
+/// `overwrite`, which then removes only numbered images and `topomap.json`.
+pub fn prepare_map_dir(out: &Path, overwrite: bool) -> Result<()> {
     std::fs::create_dir_all(out).with_context(|| format!("creating {}", out.display()))?;
     let existing = list_images(out).with_context(|| format!("reading {}", out.display()))?;
     if !existing.frames.is_empty() {
@@ -251,25 +274,16 @@ pub fn build_topomap(
             std::fs::remove_file(&meta).with_context(|| format!("removing {}", meta.display()))?;
         }
     }
-    for (node, &f) in frames.iter().enumerate() {
-        let src = traj.image_path(f);
-        let dst = out.join(format!("{node}.{}", traj.image_ext));
-        std::fs::copy(&src, &dst)
-            .with_context(|| format!("copying {} to {}", src.display(), dst.display()))?;
-    }
-    let meta = TopomapMeta {
-        source: run.to_owned(),
-        rule,
-        poses: frames
-            .iter()
-            .map(|&f| [traj.positions[f][0], traj.positions[f][1], traj.yaws[f]])
-            .collect(),
-        frames,
-    };
+    Ok(())
+}
+
+/// Writes `topomap.json` through a temporary file, so a crash mid-write never leaves a torn one.
+pub fn write_meta(out: &Path, meta: &TopomapMeta) -> Result<()> {
     let path = out.join(TOPOMAP_META);
-    let json = serde_json::to_string_pretty(&meta)?;
-    std::fs::write(&path, json).with_context(|| format!("writing {}", path.display()))?;
-    Ok(meta)
+    let tmp = out.join(format!(".{TOPOMAP_META}.tmp"));
+    let json = serde_json::to_string_pretty(meta)?;
+    std::fs::write(&tmp, json).with_context(|| format!("writing {}", tmp.display()))?;
+    std::fs::rename(&tmp, &path).with_context(|| format!("writing {}", path.display()))
 }
 
 #[cfg(test)]
