@@ -98,6 +98,10 @@ fn map_dir() -> &'static Path {
 }
 
 fn robot(endpoint: &str, extra: &[&str]) -> Proc {
+    robot_on(map_dir(), GOAL_NODE, endpoint, extra)
+}
+
+fn robot_on(map: &Path, goal: &str, endpoint: &str, extra: &[&str]) -> Proc {
     Proc::spawn(
         Command::new(env!("CARGO_BIN_EXE_vista-sim"))
             .args([
@@ -107,24 +111,28 @@ fn robot(endpoint: &str, extra: &[&str]) -> Proc {
                 "--seed",
                 SEED,
                 "--goal-node",
-                GOAL_NODE,
+                goal,
             ])
             .arg("--topomap")
-            .arg(map_dir())
+            .arg(map)
             .args(["--zenoh-mode", "client", "--connect", endpoint])
             .args(extra),
     )
 }
 
 fn node(endpoint: &str, extra: &[&str]) -> Proc {
+    node_on(map_dir(), GOAL_NODE, endpoint, extra)
+}
+
+fn node_on(map: &Path, goal: &str, endpoint: &str, extra: &[&str]) -> Proc {
     Proc::spawn(
         Command::new(env!("CARGO_BIN_EXE_vista-ros2"))
             .arg("navigate")
             .arg("--topomap")
-            .arg(map_dir())
+            .arg(map)
             .args([
                 "--goal-node",
-                GOAL_NODE,
+                goal,
                 "--zenoh-mode",
                 "client",
                 "--connect",
@@ -327,6 +335,95 @@ fn an_internal_error_ends_the_node_with_a_zero_twist() {
         "expected the start and the error zeros: {cmds:?}"
     );
     assert!(cmds.iter().all(is_zero), "{cmds:?}");
+}
+
+#[test]
+fn a_map_recorded_live_from_the_robot_is_navigable() {
+    let (_router, ep) = router();
+    let dir = std::env::temp_dir().join(format!("vista-ros2-record-{}", std::process::id()));
+    let recorder = Proc::spawn(
+        Command::new(env!("CARGO_BIN_EXE_vista-ros2"))
+            .args([
+                "record",
+                "--every-meters",
+                "0.5",
+                "--duration",
+                "9",
+                "--overwrite",
+            ])
+            .arg("--out")
+            .arg(&dir)
+            .args(["--connect", &ep, "--camera-kind", "compressed"]),
+    );
+    std::thread::sleep(Duration::from_millis(500));
+    // The robot drives the first 8 s of the recorded route (0.4 m/s) by itself.
+    let robot = Proc::spawn(
+        Command::new(env!("CARGO_BIN_EXE_vista-sim"))
+            .args([
+                "robot",
+                "--autodrive",
+                "--scenario",
+                SCENARIO,
+                "--seed",
+                SEED,
+            ])
+            .args([
+                "--timeout",
+                "8",
+                "--camera-kind",
+                "compressed",
+                "--connect",
+                &ep,
+            ]),
+    );
+    let (robot_out, _) = robot.finish(Duration::from_secs(20));
+    let (rec_out, exited) = recorder.finish(Duration::from_secs(20));
+    assert!(
+        exited && rec_out.status.success(),
+        "recorder: {}",
+        text(&rec_out)
+    );
+    assert_eq!(
+        report(&robot_out)["stop"],
+        "timeout",
+        "{}",
+        text(&robot_out)
+    );
+    let map = vista::nav::topomap::Topomap::open(&dir).unwrap();
+    let meta: vista::nav::topomap::TopomapMeta = serde_json::from_str(
+        &std::fs::read_to_string(dir.join(vista::nav::topomap::TOPOMAP_META)).unwrap(),
+    )
+    .unwrap();
+    // About 3 m of route in 8 s: 5–8 nodes, each 0.5 m of path (plus under one camera period
+    // at 0.4 m/s and 10 Hz) after the last, as JPEG bytes.
+    assert!(
+        (5..=8).contains(&map.len()),
+        "{} nodes: {}",
+        map.len(),
+        text(&rec_out)
+    );
+    assert_eq!(meta.poses.len(), map.len());
+    for w in meta.poses.windows(2) {
+        let d = (w[1][0] - w[0][0]).hypot(w[1][1] - w[0][1]);
+        assert!((0.45..=0.56).contains(&d), "node spacing {d} m");
+    }
+    assert!(map.nodes.iter().all(|p| p.extension().unwrap() == "jpg"));
+    let img = image::open(&map.nodes[0]).unwrap();
+    assert_eq!((img.width(), img.height()), (160, 120));
+
+    // The node follows the live map to its last node.
+    let robot = robot_on(&dir, "-1", &ep, &["--timeout", "30"]);
+    let node = node_on(&dir, "-1", &ep, &["--scripted"]);
+    let (node_out, exited) = node.finish(Duration::from_secs(35));
+    let (robot_out, _) = robot.finish(Duration::from_secs(10));
+    assert!(
+        exited && node_out.status.success(),
+        "node: {}",
+        text(&node_out)
+    );
+    let r = report(&robot_out);
+    assert_eq!(r["stop"], "goal_reported", "robot: {}", text(&robot_out));
+    assert_eq!(r["success"], true, "{r}");
 }
 
 #[test]

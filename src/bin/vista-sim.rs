@@ -137,9 +137,9 @@ struct RobotArgs {
     #[arg(long, default_value_t = 0)]
     trial: usize,
     /// The map the node navigates (`vista-sim map`'s `topomap/`): its goal node's pose is the
-    /// goal the run is judged against.
-    #[arg(long)]
-    topomap: PathBuf,
+    /// goal the run is judged against (with --autodrive: the route's end).
+    #[arg(long, required_unless_present = "autodrive")]
+    topomap: Option<PathBuf>,
     /// Goal node (−1 = last), as the node is told.
     #[arg(long, default_value_t = -1, allow_hyphen_values = true)]
     goal_node: i64,
@@ -172,6 +172,10 @@ struct RobotArgs {
     odom_stops_after: Option<f64>,
     #[arg(long, default_value_t = 0.2)]
     robot_radius: f64,
+    /// Drive the scenario's recorded route in real time, ignoring /cmd_vel (a teleoperated
+    /// drive, for recording a map with `vista-ros2 record`); no map or goal node needed.
+    #[arg(long)]
+    autodrive: bool,
     /// Write the run's report (outcome, pose, every command received) as JSON here too.
     #[arg(long)]
     report: Option<PathBuf>,
@@ -207,17 +211,28 @@ fn robot(a: RobotArgs) -> Result<()> {
     use vista::nav::topomap::{TopomapMeta, TOPOMAP_META};
     use vista::ros2::sim_robot::{robot_topics, run_sim_robot, SimRobotOptions};
     let scenario = Scenario::new(scenario_kind(&a.scenario)?, a.seed)?;
-    let meta_path = a.topomap.join(TOPOMAP_META);
-    let text = std::fs::read_to_string(&meta_path)
-        .with_context(|| format!("reading {}", meta_path.display()))?;
-    let meta: TopomapMeta =
-        serde_json::from_str(&text).with_context(|| format!("{}", meta_path.display()))?;
-    let goal_index = vista::nav::NavConfig {
-        goal_node: a.goal_node,
-        ..Default::default()
-    }
-    .resolve_goal(meta.poses.len())?;
-    let g = meta.poses[goal_index];
+    let (g, goal_index) = match &a.topomap {
+        Some(dir) => {
+            let meta_path = dir.join(TOPOMAP_META);
+            let text = std::fs::read_to_string(&meta_path)
+                .with_context(|| format!("reading {}", meta_path.display()))?;
+            let meta: TopomapMeta =
+                serde_json::from_str(&text).with_context(|| format!("{}", meta_path.display()))?;
+            let goal_index = vista::nav::NavConfig {
+                goal_node: a.goal_node,
+                ..Default::default()
+            }
+            .resolve_goal(meta.poses.len())?;
+            (meta.poses[goal_index], goal_index as i64)
+        }
+        None => {
+            let end = scenario
+                .recording
+                .last()
+                .context("the scenario has no recording")?;
+            ([end.x, end.y, end.yaw], -1)
+        }
+    };
     let t = a.topics.topics();
     let (pubs, subs) = robot_topics(
         &t.camera,
@@ -247,6 +262,9 @@ fn robot(a: RobotArgs) -> Result<()> {
         linger_s: a.linger,
         camera_stops_after_s: a.camera_stops_after,
         odom_stops_after_s: a.odom_stops_after,
+        autodrive: a
+            .autodrive
+            .then(|| (scenario.recording.clone(), scenario.drive.rate_hz)),
     };
     opts.robot.validate()?;
     opts.camera.validate()?;

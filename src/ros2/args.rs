@@ -14,8 +14,9 @@ pub struct ZenohArgs {
     /// The `vista-zenoh` bridge executable (default: $VISTA_ZENOH, or next to this program).
     #[arg(long)]
     pub zenoh_bridge: Option<PathBuf>,
-    /// Zenoh session mode: peer (rmw_zenoh's nodes) or client.
-    #[arg(long, default_value = "peer")]
+    /// Zenoh session mode: client (everything through the router, rmw_zenohd on a robot:
+    /// reliable with scouting off) or peer.
+    #[arg(long, default_value = "client")]
     pub zenoh_mode: String,
     /// Endpoints to connect to; rmw_zenoh's router (`rmw_zenohd`) listens on tcp/127.0.0.1:7447.
     #[arg(long, default_values_t = ["tcp/127.0.0.1:7447".to_string()])]

@@ -65,6 +65,9 @@ pub struct SimRobotOptions {
     pub camera_stops_after_s: Option<f64>,
     /// The odometry goes silent after this many seconds.
     pub odom_stops_after_s: Option<f64>,
+    /// Drive this recording (poses at `rate` Hz) in real time instead of obeying `/cmd_vel`, as
+    /// a person teleoperating the route while a map is recorded; the run ends with it.
+    pub autodrive: Option<(Vec<Pose>, f64)>,
 }
 
 /// How a run ended.
@@ -72,6 +75,8 @@ pub struct SimRobotOptions {
 #[serde(rename_all = "snake_case")]
 pub enum RobotStop {
     GoalReported,
+    /// The autodrive recording ended.
+    RecordingEnd,
     Collision,
     Timeout,
 }
@@ -175,6 +180,22 @@ fn odometry_message(odom: Pose, v: f64, omega: f64, t: f64) -> Result<Vec<u8>> {
     .map_err(|e| anyhow::anyhow!("{e}"))
 }
 
+/// The recording's pose at `t` seconds (linear in position, shortest way in yaw), None after it.
+fn replayed(poses: &[Pose], rate_hz: f64, t: f64) -> Option<Pose> {
+    let f = t * rate_hz;
+    let i = f.floor() as usize;
+    if i + 1 >= poses.len() {
+        return None;
+    }
+    let (a, b, u) = (poses[i], poses[i + 1], f - i as f64);
+    let dyaw = crate::sim::robot::wrap_angle(b.yaw - a.yaw);
+    Some(Pose {
+        x: a.x + u * (b.x - a.x),
+        y: a.y + u * (b.y - a.y),
+        yaw: crate::sim::robot::wrap_angle(a.yaw + u * dyaw),
+    })
+}
+
 /// Runs the robot in real time from `start` until the node reports the goal (plus
 /// `linger_s`), a collision, or the timeout.
 pub fn run_sim_robot<L: Link>(
@@ -235,10 +256,23 @@ pub fn run_sim_robot<L: Link>(
         let t = now.duration_since(t0).as_secs_f64();
         let dt = now.duration_since(last).as_secs_f64();
         last = now;
-        if dt > 0.0 && robot.drive(world, v, omega, dt).is_some() {
-            report.stop = RobotStop::Collision;
-            break;
-        }
+        let (pose, odom) = match &opts.autodrive {
+            Some((poses, rate)) => match replayed(poses, *rate, t) {
+                Some(p) => (p, p),
+                None => {
+                    report.stop = RobotStop::RecordingEnd;
+                    break;
+                }
+            },
+            None => {
+                if dt > 0.0 && robot.drive(world, v, omega, dt).is_some() {
+                    report.stop = RobotStop::Collision;
+                    break;
+                }
+                (robot.pose(), robot.odometry())
+            }
+        };
+        report.final_pose = [pose.x, pose.y, pose.yaw];
         if report
             .goal_reported_at_s
             .is_some_and(|g| t >= g + opts.linger_s)
@@ -250,11 +284,11 @@ pub fn run_sim_robot<L: Link>(
             break;
         }
         if opts.odom_stops_after_s.is_none_or(|s| t < s) {
-            link.publish(PUB_ODOM, &odometry_message(robot.odometry(), v, omega, t)?)?;
+            link.publish(PUB_ODOM, &odometry_message(odom, v, omega, t)?)?;
             report.odom_messages += 1;
         }
         if t >= next_camera && opts.camera_stops_after_s.is_none_or(|s| t < s) {
-            link.publish(PUB_CAMERA, &camera_message(world, robot.pose(), opts, t)?)?;
+            link.publish(PUB_CAMERA, &camera_message(world, pose, opts, t)?)?;
             report.camera_frames += 1;
             next_camera += 1.0 / opts.camera_rate_hz;
             if next_camera < t {
@@ -264,11 +298,16 @@ pub fn run_sim_robot<L: Link>(
         ticker.advance(Instant::now());
     }
     link.flush()?;
-    let p = robot.pose();
+    let [x, y, _] = report.final_pose;
     report.time_s = t0.elapsed().as_secs_f64();
-    report.final_pose = [p.x, p.y, p.yaw];
-    report.distance_to_goal_m = distance([p.x, p.y], opts.goal);
-    report.path_length_m = robot.path_length();
+    report.distance_to_goal_m = distance([x, y], opts.goal);
+    report.path_length_m = match &opts.autodrive {
+        Some((poses, _)) => poses
+            .windows(2)
+            .map(|w| distance([w[0].x, w[0].y], [w[1].x, w[1].y]))
+            .sum(),
+        None => robot.path_length(),
+    };
     report.success =
         report.stop != RobotStop::Collision && report.distance_to_goal_m <= opts.success_radius_m;
     Ok(report)
