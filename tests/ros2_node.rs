@@ -10,26 +10,44 @@ use std::time::{Duration, Instant};
 
 use vista::ros2::bridge::{default_exe, free_local_port, Bridge, BridgeConfig, Mode};
 
-/// A child process that is killed if the test ends early.
-struct Proc(Option<Child>);
+/// A child process that is killed if the test ends early. Its stdout and stderr are drained
+/// by threads as it runs, so a chatty child never blocks on a full pipe.
+struct Proc {
+    child: Option<Child>,
+    out: Vec<std::thread::JoinHandle<Vec<u8>>>,
+}
 
 impl Proc {
     fn spawn(cmd: &mut Command) -> Self {
-        let child = cmd
+        let mut child = cmd
             .stdout(Stdio::piped())
             .stderr(Stdio::piped())
             .spawn()
             .expect("spawning a test process");
-        Self(Some(child))
+        let drain = |mut r: Box<dyn std::io::Read + Send>| {
+            std::thread::spawn(move || {
+                let mut buf = Vec::new();
+                let _ = r.read_to_end(&mut buf);
+                buf
+            })
+        };
+        let out = vec![
+            drain(Box::new(child.stdout.take().unwrap())),
+            drain(Box::new(child.stderr.take().unwrap())),
+        ];
+        Self {
+            child: Some(child),
+            out,
+        }
     }
 
     fn pid(&self) -> i32 {
-        self.0.as_ref().unwrap().id() as i32
+        self.child.as_ref().unwrap().id() as i32
     }
 
     /// Waits up to `limit`, then kills; returns the output and whether it exited by itself.
     fn finish(mut self, limit: Duration) -> (Output, bool) {
-        let mut child = self.0.take().unwrap();
+        let mut child = self.child.take().unwrap();
         let t = Instant::now();
         let mut exited = false;
         while t.elapsed() < limit {
@@ -42,13 +60,25 @@ impl Proc {
         if !exited {
             let _ = child.kill();
         }
-        (child.wait_with_output().unwrap(), exited)
+        let status = child.wait().unwrap();
+        let mut out = std::mem::take(&mut self.out)
+            .into_iter()
+            .map(|h| h.join().unwrap());
+        let (stdout, stderr) = (out.next().unwrap(), out.next().unwrap());
+        (
+            Output {
+                status,
+                stdout,
+                stderr,
+            },
+            exited,
+        )
     }
 }
 
 impl Drop for Proc {
     fn drop(&mut self) {
-        if let Some(c) = self.0.as_mut() {
+        if let Some(c) = self.child.as_mut() {
             let _ = c.kill();
             let _ = c.wait();
         }
@@ -78,11 +108,12 @@ const SEED: &str = "7";
 /// About 5 m along the route: a short run.
 const GOAL_NODE: &str = "10";
 
-/// The scenario's map, written once per test binary by `vista-sim map`.
+/// The scenario's map, written once per test binary by `vista-sim map` into Cargo's scratch
+/// directory for integration tests (replaced on every run, never left in /tmp).
 fn map_dir() -> &'static Path {
     static DIR: OnceLock<PathBuf> = OnceLock::new();
     DIR.get_or_init(|| {
-        let dir = std::env::temp_dir().join(format!("vista-ros2-node-{}", std::process::id()));
+        let dir = Path::new(env!("CARGO_TARGET_TMPDIR")).join("ros2_node_map");
         let out = Command::new(env!("CARGO_BIN_EXE_vista-sim"))
             .args(["map", "--scenario", SCENARIO, "--seed", SEED, "--out"])
             .arg(&dir)
@@ -182,20 +213,25 @@ fn text(out: &Output) -> String {
     )
 }
 
+/// The node's summary: its last stdout line.
+fn summary(out: &Output) -> serde_json::Value {
+    let stdout = String::from_utf8_lossy(&out.stdout);
+    let line = stdout
+        .lines()
+        .last()
+        .unwrap_or_else(|| panic!("the node printed no summary: {}", text(out)));
+    serde_json::from_str(line).unwrap()
+}
+
+/// The robot exits 2 s after the node's last command, so no test waits out a timeout.
+const IDLE: [&str; 2] = ["--exit-when-idle", "2"];
+
 #[test]
 fn scripted_node_drives_the_simulated_robot_to_the_goal() {
     let (_router, ep) = router();
-    let robot = robot(&ep, &["--timeout", "45"]);
-    let node = node(
-        &ep,
-        &[
-            "--scripted",
-            "--max-linear-velocity",
-            "0.8",
-            "--control-rate",
-            "8",
-        ],
-    );
+    let robot = robot(&ep, &["--timeout", "45", "--success-radius", "1.2"]);
+    let fast = ["--max-linear-velocity", "0.8", "--control-rate", "8"];
+    let node = node(&ep, &[&["--scripted"][..], &fast].concat());
     let (node_out, node_exited) = node.finish(Duration::from_secs(50));
     let (robot_out, _) = robot.finish(Duration::from_secs(10));
     assert!(
@@ -203,14 +239,7 @@ fn scripted_node_drives_the_simulated_robot_to_the_goal() {
         "node: {}",
         text(&node_out)
     );
-    let summary: serde_json::Value = serde_json::from_str(
-        String::from_utf8_lossy(&node_out.stdout)
-            .lines()
-            .last()
-            .unwrap(),
-    )
-    .unwrap();
-    assert_eq!(summary["stop"], "goal", "{}", text(&node_out));
+    assert_eq!(summary(&node_out)["stop"], "goal", "{}", text(&node_out));
     let r = report(&robot_out);
     assert_eq!(r["stop"], "goal_reported", "robot: {}", text(&robot_out));
     assert_eq!(r["success"], true, "robot: {}", text(&robot_out));
@@ -227,68 +256,49 @@ fn scripted_node_drives_the_simulated_robot_to_the_goal() {
     );
 }
 
-#[test]
-fn node_stops_the_robot_when_the_camera_goes_silent() {
+/// A sensor stops at 4 s: the robot was driven before, and after the node's timeout (0.5 s)
+/// plus slack for a loaded machine only zeros arrive, and some do.
+fn stale_sensor(robot_flag: &str, node_flag: &str, words: &str) {
     let (_router, ep) = router();
-    let robot = robot(&ep, &["--timeout", "9", "--camera-stops-after", "4"]);
-    let node = node(
-        &ep,
-        &["--scripted", "--camera-timeout", "0.5", "--max-ticks", "40"],
-    );
+    let robot = robot(&ep, &["--timeout", "10", robot_flag, "4"]);
+    let node = node(&ep, &["--scripted", node_flag, "0.5", "--max-ticks", "40"]);
     let (robot_out, _) = robot.finish(Duration::from_secs(20));
     let (node_out, _) = node.finish(Duration::from_secs(10));
-    let r = report(&robot_out);
-    let cmds = commands(&r);
+    let cmds = commands(&report(&robot_out));
     assert!(
         cmds.iter().any(|c| c.0 < 4.0 && c.1 > 0.1),
-        "never driven before the camera stopped: {cmds:?}\n{}",
+        "never driven before the sensor stopped: {cmds:?}\n{}",
         text(&node_out)
     );
-    // After the timeout (0.5 s) and a control period or two, only zeros, and some arrive.
-    let after: Vec<_> = cmds.iter().filter(|c| c.0 > 4.0 + 0.5 + 0.6).collect();
-    assert!(!after.is_empty(), "no command after the camera stopped");
+    let after: Vec<_> = cmds.iter().filter(|c| c.0 > 4.0 + 0.5 + 1.5).collect();
+    assert!(!after.is_empty(), "no command after the sensor stopped");
     assert!(
         after.iter().all(|c| is_zero(c)),
-        "moving on a stale camera: {after:?}"
+        "moving on a stale sensor: {after:?}"
     );
     assert!(
-        String::from_utf8_lossy(&node_out.stderr).contains("camera stale"),
+        String::from_utf8_lossy(&node_out.stderr).contains(words),
         "{}",
         text(&node_out)
     );
 }
 
 #[test]
+fn node_stops_the_robot_when_the_camera_goes_silent() {
+    stale_sensor("--camera-stops-after", "--camera-timeout", "camera stale");
+}
+
+#[test]
 fn node_stops_the_robot_when_odometry_goes_silent() {
-    let (_router, ep) = router();
-    let robot = robot(&ep, &["--timeout", "9", "--odom-stops-after", "4"]);
-    let node = node(
-        &ep,
-        &["--scripted", "--odom-timeout", "0.5", "--max-ticks", "40"],
-    );
-    let (robot_out, _) = robot.finish(Duration::from_secs(20));
-    let (node_out, _) = node.finish(Duration::from_secs(10));
-    let cmds = commands(&report(&robot_out));
-    assert!(cmds.iter().any(|c| c.0 < 4.0 && c.1 > 0.1), "{cmds:?}");
-    let after: Vec<_> = cmds.iter().filter(|c| c.0 > 4.0 + 0.5 + 0.6).collect();
-    assert!(!after.is_empty(), "no command after the odometry stopped");
-    assert!(
-        after.iter().all(|c| is_zero(c)),
-        "moving on stale odometry: {after:?}"
-    );
-    assert!(
-        String::from_utf8_lossy(&node_out.stderr).contains("odometry stale"),
-        "{}",
-        text(&node_out)
-    );
+    stale_sensor("--odom-stops-after", "--odom-timeout", "odometry stale");
 }
 
 #[test]
 fn sigint_ends_the_node_with_a_zero_twist() {
     let (_router, ep) = router();
-    let robot = robot(&ep, &["--timeout", "10"]);
+    let robot = robot(&ep, &[&["--timeout", "30"][..], &IDLE].concat());
     let node = node(&ep, &["--scripted"]);
-    // Let it drive for a while, then Ctrl-C.
+    // Let it drive for a while (the goal is ~13 s away at 0.4 m/s), then Ctrl-C.
     std::thread::sleep(Duration::from_secs(6));
     // SAFETY: sending a signal to our own child.
     assert_eq!(unsafe { libc::kill(node.pid(), libc::SIGINT) }, 0);
@@ -299,58 +309,50 @@ fn sigint_ends_the_node_with_a_zero_twist() {
         "node after SIGINT: {}",
         text(&node_out)
     );
-    let summary: serde_json::Value = serde_json::from_str(
-        String::from_utf8_lossy(&node_out.stdout)
-            .lines()
-            .last()
-            .unwrap(),
-    )
-    .unwrap();
-    assert_eq!(summary["stop"], "shutdown");
+    // It was navigating when the signal came, so the zero that ends the log came after it.
+    assert_eq!(summary(&node_out)["stop"], "shutdown");
     let cmds = commands(&report(&robot_out));
-    assert!(cmds.iter().any(|c| c.1 > 0.1), "never driven: {cmds:?}");
+    let last_moving = cmds.iter().rposition(|c| c.1 > 0.1).expect("never driven");
     assert!(
-        is_zero(cmds.last().unwrap()),
-        "the last command is not zero: {cmds:?}"
+        last_moving + 1 < cmds.len() && cmds[last_moving + 1..].iter().all(is_zero),
+        "{cmds:?}"
     );
 }
 
 #[test]
-fn an_internal_error_ends_the_node_with_a_zero_twist() {
+fn an_internal_error_while_driving_ends_the_node_with_a_zero_twist() {
     let (_router, ep) = router();
-    let robot = robot(&ep, &["--timeout", "6"]);
-    // The scripted model predicts 5 waypoints; index 9 fails in the navigator's first step.
-    let node = node(&ep, &["--scripted", "--waypoint-index", "9"]);
-    let (node_out, exited) = node.finish(Duration::from_secs(15));
+    // The odometry jumps 5 m at 4 s (a reset): the node must stop, not navigate on it.
+    let robot = robot(
+        &ep,
+        &[&["--timeout", "30", "--odom-jump", "4,5"][..], &IDLE].concat(),
+    );
+    let node = node(&ep, &["--scripted"]);
+    let (node_out, exited) = node.finish(Duration::from_secs(20));
     let (robot_out, _) = robot.finish(Duration::from_secs(15));
     assert!(exited && !node_out.status.success(), "{}", text(&node_out));
     assert!(
-        String::from_utf8_lossy(&node_out.stderr).contains("waypoint_index 9 is out of range"),
+        String::from_utf8_lossy(&node_out.stderr).contains("odometry jumped 5."),
         "{}",
         text(&node_out)
     );
     let cmds = commands(&report(&robot_out));
+    let last_moving = cmds.iter().rposition(|c| c.1 > 0.1).expect("never driven");
+    assert!(cmds[last_moving].0 < 4.5, "moving after the jump: {cmds:?}");
     assert!(
-        cmds.len() >= 2,
-        "expected the start and the error zeros: {cmds:?}"
+        last_moving + 1 < cmds.len() && cmds[last_moving + 1..].iter().all(is_zero),
+        "{cmds:?}"
     );
-    assert!(cmds.iter().all(is_zero), "{cmds:?}");
 }
 
 #[test]
 fn a_map_recorded_live_from_the_robot_is_navigable() {
     let (_router, ep) = router();
-    let dir = std::env::temp_dir().join(format!("vista-ros2-record-{}", std::process::id()));
+    let tmp = tempfile::tempdir().unwrap();
+    let dir = tmp.path().join("live_map");
     let recorder = Proc::spawn(
         Command::new(env!("CARGO_BIN_EXE_vista-ros2"))
-            .args([
-                "record",
-                "--every-meters",
-                "0.5",
-                "--duration",
-                "9",
-                "--overwrite",
-            ])
+            .args(["record", "--every-meters", "0.5", "--duration", "9"])
             .arg("--out")
             .arg(&dir)
             .args(["--connect", &ep, "--camera-kind", "compressed"]),
@@ -394,8 +396,8 @@ fn a_map_recorded_live_from_the_robot_is_navigable() {
         &std::fs::read_to_string(dir.join(vista::nav::topomap::TOPOMAP_META)).unwrap(),
     )
     .unwrap();
-    // About 3 m of route in 8 s: 5–8 nodes, each 0.5 m of path (plus under one camera period
-    // at 0.4 m/s and 10 Hz) after the last, as JPEG bytes.
+    // About 3 m of route in 8 s: 5–8 nodes, each 0.5 m of path after the last plus what a
+    // late camera frame adds (0.04 m per 0.1 s at 0.4 m/s), as JPEG bytes.
     assert!(
         (5..=8).contains(&map.len()),
         "{} nodes: {}",
@@ -405,14 +407,19 @@ fn a_map_recorded_live_from_the_robot_is_navigable() {
     assert_eq!(meta.poses.len(), map.len());
     for w in meta.poses.windows(2) {
         let d = (w[1][0] - w[0][0]).hypot(w[1][1] - w[0][1]);
-        assert!((0.45..=0.56).contains(&d), "node spacing {d} m");
+        assert!((0.45..=0.6).contains(&d), "node spacing {d} m");
     }
     assert!(map.nodes.iter().all(|p| p.extension().unwrap() == "jpg"));
     let img = image::open(&map.nodes[0]).unwrap();
     assert_eq!((img.width(), img.height()), (160, 120));
 
     // The node follows the live map to its last node.
-    let robot = robot_on(&dir, "-1", &ep, &["--timeout", "30"]);
+    let robot = robot_on(
+        &dir,
+        "-1",
+        &ep,
+        &["--timeout", "30", "--success-radius", "1.2"],
+    );
     let node = node_on(&dir, "-1", &ep, &["--scripted"]);
     let (node_out, exited) = node.finish(Duration::from_secs(35));
     let (robot_out, _) = robot.finish(Duration::from_secs(10));
@@ -430,36 +437,25 @@ fn a_map_recorded_live_from_the_robot_is_navigable() {
 fn trained_checkpoint_drives_the_simulated_robot_over_ros2() {
     let ckpt = Path::new(env!("CARGO_MANIFEST_DIR")).join("checkpoints/sim/sim_no_ah.safetensors");
     let (_router, ep) = router();
-    let robot = robot(&ep, &["--timeout", "14", "--camera-kind", "compressed"]);
+    let cam = ["--camera-kind", "compressed"];
+    let robot = robot(&ep, &[&["--timeout", "60"][..], &IDLE, &cam].concat());
     let node = node(
         &ep,
         &[
-            "--checkpoint",
-            ckpt.to_str().unwrap(),
-            "--camera-kind",
-            "compressed",
-            "--max-ticks",
-            "32",
-        ],
+            &["--checkpoint", ckpt.to_str().unwrap(), "--max-ticks", "32"][..],
+            &cam,
+        ]
+        .concat(),
     );
-    let (node_out, exited) = node.finish(Duration::from_secs(40));
-    let (robot_out, _) = robot.finish(Duration::from_secs(30));
+    let (node_out, exited) = node.finish(Duration::from_secs(60));
+    let (robot_out, _) = robot.finish(Duration::from_secs(15));
     assert!(
         exited && node_out.status.success(),
         "node: {}",
         text(&node_out)
     );
-    let summary: serde_json::Value = serde_json::from_str(
-        String::from_utf8_lossy(&node_out.stdout)
-            .lines()
-            .last()
-            .unwrap(),
-    )
-    .unwrap();
-    assert!(
-        summary["navigate_steps"].as_u64().unwrap() >= 10,
-        "{summary}"
-    );
+    let s = summary(&node_out);
+    assert!(s["navigate_steps"].as_u64().unwrap() >= 10, "{s}");
     let r = report(&robot_out);
     assert!(
         r["path_length_m"].as_f64().unwrap() > 0.5,

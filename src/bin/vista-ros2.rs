@@ -70,8 +70,9 @@ struct NavigateArgs {
     zenoh: ZenohArgs,
     #[command(flatten)]
     topics: TopicArgs,
-    /// Stop the robot when the newest camera frame is older than this, seconds.
-    #[arg(long, default_value_t = 1.0)]
+    /// Stop the robot when the newest camera frame is older than this, seconds (also how long
+    /// a command may stand on a tick without a new frame).
+    #[arg(long, default_value_t = 0.5)]
     camera_timeout: f64,
     /// Stop the robot when the newest odometry is older than this, seconds.
     #[arg(long, default_value_t = 0.5)]
@@ -136,7 +137,9 @@ fn drive<P: NodePredictor>(a: &NavigateArgs, predictor: P, frames: FrameSpec) ->
         nav.config().step_size(),
         bridge.zenoh_id()
     );
-    let summary = run_node(&mut bridge, &mut nav, &opts, shutdown, |s| eprintln!("{s}"))?;
+    let summary = run_node(&mut bridge, &mut nav, &opts, shutdown, |s| {
+        vista::ros2::node::log(format_args!("{s}"))
+    })?;
     bridge.close(std::time::Duration::from_secs(3))?;
     println!("{}", serde_json::to_string(&summary)?);
     Ok(())

@@ -172,6 +172,13 @@ struct RobotArgs {
     odom_stops_after: Option<f64>,
     #[arg(long, default_value_t = 0.2)]
     robot_radius: f64,
+    /// Make the odometry jump: `AT_S,DX_M` adds DX metres to x from AT seconds on (a reset,
+    /// to test a node's error path).
+    #[arg(long, value_delimiter = ',')]
+    odom_jump: Vec<f64>,
+    /// End the run once commands have arrived and then none for this many seconds.
+    #[arg(long)]
+    exit_when_idle: Option<f64>,
     /// Drive the scenario's recorded route in real time, ignoring /cmd_vel (a teleoperated
     /// drive, for recording a map with `vista-ros2 record`); no map or goal node needed.
     #[arg(long)]
@@ -262,6 +269,12 @@ fn robot(a: RobotArgs) -> Result<()> {
         linger_s: a.linger,
         camera_stops_after_s: a.camera_stops_after,
         odom_stops_after_s: a.odom_stops_after,
+        odom_jump: match a.odom_jump[..] {
+            [] => None,
+            [at, dx] => Some((at, dx)),
+            _ => bail!("--odom-jump takes AT_S,DX_M"),
+        },
+        exit_when_idle_s: a.exit_when_idle,
         autodrive: a
             .autodrive
             .then(|| (scenario.recording.clone(), scenario.drive.rate_hz)),

@@ -94,6 +94,12 @@ impl NavConfig {
         positive("max_linear_velocity", self.max_linear_velocity)?;
         positive("max_angular_velocity", self.max_angular_velocity)?;
         positive("control_rate", self.control_rate)?;
+        if !(0.01..=1000.0).contains(&self.control_rate) {
+            bail!(
+                "nav config: control_rate must be in 0.01..=1000 Hz, got {}",
+                self.control_rate
+            );
+        }
         if !self.close_threshold.is_finite() {
             bail!(
                 "nav config: close_threshold must be finite, got {}",

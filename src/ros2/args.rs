@@ -101,8 +101,8 @@ impl TopicArgs {
 /// Seconds from the command line as a duration, refusing what is not a positive number.
 pub fn seconds(flag: &str, s: f64) -> Result<Duration> {
     anyhow::ensure!(
-        s.is_finite() && s > 0.0,
-        "{flag} must be a positive number of seconds, got {s}"
+        s.is_finite() && s > 0.0 && s <= 1e6,
+        "{flag} must be a positive number of seconds (at most 1e6), got {s}"
     );
-    Ok(Duration::from_secs_f64(s))
+    Duration::try_from_secs_f64(s).map_err(|e| anyhow::anyhow!("{flag} {s}: {e}"))
 }

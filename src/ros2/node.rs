@@ -165,13 +165,19 @@ impl Ticker {
     /// still ahead, and the ones that already passed are skipped. Returns how many were.
     pub fn advance(&mut self, now: Instant) -> u64 {
         let after = self.next + self.period;
-        let missed = if now >= after {
-            (now.duration_since(after).as_nanos() / self.period.as_nanos().max(1)) as u64 + 1
-        } else {
-            0
-        };
-        self.next = after + self.period * missed as u32;
-        self.skipped += missed;
+        if now < after {
+            self.next = after;
+            return 0;
+        }
+        let p = self.period.as_nanos().max(1);
+        let missed = now.duration_since(after).as_nanos() / p + 1;
+        // The first grid point after `now`; past any representable instant, one period on.
+        self.next = u64::try_from(missed * p)
+            .ok()
+            .and_then(|ns| after.checked_add(Duration::from_nanos(ns)))
+            .unwrap_or(now + self.period);
+        let missed = u64::try_from(missed).unwrap_or(u64::MAX);
+        self.skipped = self.skipped.saturating_add(missed);
         missed
     }
 }
@@ -237,7 +243,7 @@ impl std::fmt::Display for Status {
     }
 }
 
-/// The shutdown flag SIGINT and SIGTERM set. Handlers only store to an atomic, which is
+/// The shutdown flag SIGINT, SIGTERM and SIGHUP (a closed terminal or SSH session) set. Handlers only store to an atomic, which is
 /// async-signal-safe; the loop sees it within one control period.
 pub fn install_shutdown_handler() -> &'static AtomicBool {
     static STOP: AtomicBool = AtomicBool::new(false);
@@ -249,6 +255,7 @@ pub fn install_shutdown_handler() -> &'static AtomicBool {
     unsafe {
         libc::signal(libc::SIGINT, handler as libc::sighandler_t);
         libc::signal(libc::SIGTERM, handler as libc::sighandler_t);
+        libc::signal(libc::SIGHUP, handler as libc::sighandler_t);
     }
     &STOP
 }
@@ -265,6 +272,19 @@ impl<T> Latest<T> {
             .map(|(_, at)| now.saturating_duration_since(*at))
     }
 }
+
+/// A diagnostic line on stderr. A closed stderr (a pipe whose reader died on Ctrl-C) must not
+/// panic the loop before its final zero, so write errors are ignored.
+pub fn log(line: std::fmt::Arguments<'_>) {
+    use std::io::Write;
+    let _ = writeln!(std::io::stderr(), "{line}");
+}
+
+/// Odometry that moves faster than this between two messages has jumped (a reset, a
+/// relocalization, a broken driver): the history it would give the model is not motion.
+const MAX_ODOM_SPEED: f32 = 5.0;
+/// Slack on the jump test for messages very close in time, metres.
+const ODOM_JUMP_SLACK: f32 = 0.5;
 
 fn publish<L: Link, M: Message>(link: &mut L, slot: usize, msg: &M) -> Result<()> {
     let cdr = msg
@@ -302,13 +322,17 @@ pub fn run_node<L: Link, P: NodePredictor>(
 ) -> Result<NodeSummary> {
     publish(link, PUB_CMD_VEL, &stop())?;
     link.flush()?;
-    let result = node_loop(link, nav, opts, shutdown, &mut on_status);
+    // A panic (in the model, say) must not unwind past the final zero either.
+    let result = std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| {
+        node_loop(link, nav, opts, shutdown, &mut on_status)
+    }));
     // Whatever happened, the robot is told to stand still before we return.
     let zero = publish(link, PUB_CMD_VEL, &stop()).and_then(|_| link.flush());
     match (result, zero) {
-        (Ok(s), Ok(())) => Ok(s),
-        (Ok(_), Err(e)) => Err(e.context("publishing the final zero velocity")),
-        (Err(e), _) => Err(e),
+        (Err(panic), _) => std::panic::resume_unwind(panic),
+        (Ok(Ok(s)), Ok(())) => Ok(s),
+        (Ok(Ok(_)), Err(e)) => Err(e.context("publishing the final zero velocity")),
+        (Ok(Err(e)), _) => Err(e),
     }
 }
 
@@ -325,6 +349,8 @@ fn node_loop<L: Link, P: NodePredictor>(
     let mut camera: Latest<Vec<u8>> = Latest { value: None };
     let mut odom: Latest<Pose2> = Latest { value: None };
     let mut frame: Option<(Instant, Arc<[f32]>)> = None;
+    // Arrival time of the frame the navigator last stepped on: each step needs a new one.
+    let mut stepped_on: Option<Instant> = None;
     let mut s = NodeSummary {
         stop: NodeStop::Shutdown,
         ticks: 0,
@@ -346,15 +372,31 @@ fn node_loop<L: Link, P: NodePredictor>(
             match r.subscriber {
                 SUB_CAMERA => camera.value = Some((r.payload, r.at)),
                 SUB_ODOM => match decode_odometry(&r.payload) {
-                    Ok(p) => odom.value = Some((p, r.at)),
+                    Ok(p) => {
+                        if let Some((q, at)) = odom.value {
+                            let dt = r.at.saturating_duration_since(at).as_secs_f32();
+                            let jump = (p.x - q.x).hypot(p.y - q.y);
+                            if jump > ODOM_JUMP_SLACK + MAX_ODOM_SPEED * dt {
+                                anyhow::bail!(
+                                    "odometry jumped {jump:.2} m in {dt:.3} s (from ({:.2}, {:.2}) to ({:.2}, {:.2})): a reset or a broken driver; the action history would be wrong, so the node stops",
+                                    q.x, q.y, p.x, p.y
+                                );
+                            }
+                        }
+                        odom.value = Some((p, r.at));
+                    }
                     Err(e) => {
                         s.bad_messages += 1;
-                        eprintln!("odometry message dropped: {e:#}");
+                        log(format_args!("odometry message dropped: {e:#}"));
                     }
                 },
                 other => {
                     anyhow::bail!("the link delivered a sample for unknown subscriber {other}")
                 }
+            }
+            // A flood of samples must not hold back the tick.
+            if Instant::now() >= ticker.deadline() {
+                break;
             }
         }
         if shutdown.load(Ordering::SeqCst) {
@@ -393,7 +435,7 @@ fn node_loop<L: Link, P: NodePredictor>(
                     Ok(f) => frame = Some((*at, f.into())),
                     Err(e) => {
                         s.bad_messages += 1;
-                        eprintln!("camera message dropped: {e:#}");
+                        log(format_args!("camera message dropped: {e:#}"));
                     }
                 }
                 camera.value = None;
@@ -409,6 +451,7 @@ fn node_loop<L: Link, P: NodePredictor>(
             .map(|(at, _)| t0.saturating_duration_since(*at));
         let hold = stale(camera_age, opts.camera_timeout, "camera")
             .or_else(|| stale(odom.age(t0), opts.odom_timeout, "odometry"));
+        let new_frame = frame.as_ref().filter(|(at, _)| stepped_on != Some(*at));
         if let Some(why) = hold {
             s.stale_ticks += 1;
             if nav.context_frames() > 0 {
@@ -416,9 +459,13 @@ fn node_loop<L: Link, P: NodePredictor>(
             }
             publish(link, PUB_CMD_VEL, &stop())?;
             status.state = why;
-        } else {
-            let (_, image) = frame.clone().expect("a fresh camera frame");
-            let (pose, _) = odom.value.expect("fresh odometry");
+        } else if new_frame.is_none() {
+            // The camera is slower than f_ctrl this once: the previous command stands (the
+            // base holds it) rather than a step on a view the context already has; the stale
+            // timeout bounds how long.
+            status.state = "wait: no new camera frame".into();
+        } else if let (Some((at, image)), Some((pose, _))) = (new_frame.cloned(), odom.value) {
+            stepped_on = Some(at);
             nav.predictor_mut().observe_odometry(pose);
             let outcome = nav.step(image, pose).with_context(|| {
                 format!(

@@ -54,7 +54,8 @@ pub fn compressed_rgb(msg: &CompressedImage) -> Result<RgbImage, String> {
 /// only some fields) are refused.
 pub fn odometry_pose(msg: &Odometry) -> Result<Pose2, String> {
     let (p, q) = (msg.position, msg.orientation);
-    if !(p.x.is_finite() && p.y.is_finite()) {
+    // Checked as the f32 the navigator gets: 1e39 is a finite f64 but an infinite f32.
+    if !((p.x as f32).is_finite() && (p.y as f32).is_finite()) {
         return Err(format!(
             "`pose.pose.position` is not finite ({}, {})",
             p.x, p.y

@@ -68,6 +68,12 @@ pub struct SimRobotOptions {
     /// Drive this recording (poses at `rate` Hz) in real time instead of obeying `/cmd_vel`, as
     /// a person teleoperating the route while a map is recorded; the run ends with it.
     pub autodrive: Option<(Vec<Pose>, f64)>,
+    /// The odometry jumps this far (m, along x) at this time (s): a reset, to test a node's
+    /// error path.
+    pub odom_jump: Option<(f64, f64)>,
+    /// End the run once commands have arrived and then none for this many seconds (the node
+    /// is gone).
+    pub exit_when_idle_s: Option<f64>,
 }
 
 /// How a run ended.
@@ -77,6 +83,8 @@ pub enum RobotStop {
     GoalReported,
     /// The autodrive recording ended.
     RecordingEnd,
+    /// No command for `exit_when_idle_s`.
+    Idle,
     Collision,
     Timeout,
 }
@@ -228,6 +236,7 @@ pub fn run_sim_robot<L: Link>(
         commands: vec![],
     };
     let mut next_camera = 0.0f64;
+    let mut autodriven = 0.0f64;
     let mut last = t0;
     loop {
         while let Some(r) = link.recv_until(ticker.deadline())? {
@@ -265,14 +274,31 @@ pub fn run_sim_robot<L: Link>(
                 }
             },
             None => {
-                if dt > 0.0 && robot.drive(world, v, omega, dt).is_some() {
-                    report.stop = RobotStop::Collision;
-                    break;
+                if dt > 0.0 {
+                    if let Some(c) = robot.drive(world, v, omega, dt) {
+                        report.final_pose = [c.pose.x, c.pose.y, c.pose.yaw];
+                        report.stop = RobotStop::Collision;
+                        break;
+                    }
                 }
                 (robot.pose(), robot.odometry())
             }
         };
+        let prev = report.final_pose;
+        autodriven += distance([prev[0], prev[1]], [pose.x, pose.y]);
         report.final_pose = [pose.x, pose.y, pose.yaw];
+        let mut odom = odom;
+        if let Some((at, dx)) = opts.odom_jump {
+            if t >= at {
+                odom.x += dx;
+            }
+        }
+        if let (Some(idle), Some(last_cmd)) = (opts.exit_when_idle_s, report.commands.last()) {
+            if t >= last_cmd.t + idle {
+                report.stop = RobotStop::Idle;
+                break;
+            }
+        }
         if report
             .goal_reported_at_s
             .is_some_and(|g| t >= g + opts.linger_s)
@@ -302,10 +328,7 @@ pub fn run_sim_robot<L: Link>(
     report.time_s = t0.elapsed().as_secs_f64();
     report.distance_to_goal_m = distance([x, y], opts.goal);
     report.path_length_m = match &opts.autodrive {
-        Some((poses, _)) => poses
-            .windows(2)
-            .map(|w| distance([w[0].x, w[0].y], [w[1].x, w[1].y]))
-            .sum(),
+        Some(_) => autodriven,
         None => robot.path_length(),
     };
     report.success =

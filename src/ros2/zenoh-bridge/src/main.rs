@@ -11,7 +11,7 @@
 //! trials (zenoh 1.10.2), while clients are always routed by the router they connect to
 //! (`rmw_zenohd` on a robot, or `vista-zenoh --mode router`).
 //!
-//! SIGINT is ignored, so that on Ctrl-C the parent node can still publish a final zero Twist;
+//! SIGINT, SIGTERM and SIGHUP are ignored, so that on Ctrl-C (or a group-wide signal) the parent node can still publish a final zero Twist;
 //! the bridge ends on EOF on stdin, which also comes when the parent dies.
 
 mod cli;
@@ -40,9 +40,13 @@ const OUT_QUEUE: usize = 64;
 const CONNECT_TIMEOUT_MS: u64 = 5000;
 
 fn main() -> ExitCode {
-    // SAFETY: setting a signal disposition to SIG_IGN before any thread exists.
+    // SAFETY: setting signal dispositions to SIG_IGN before any thread exists. SIGTERM and
+    // SIGHUP too: a service manager or a closed terminal signals the whole group, and the parent
+    // must still get its final zero Twist out; the bridge ends when its stdin closes.
     unsafe {
         libc::signal(libc::SIGINT, libc::SIG_IGN);
+        libc::signal(libc::SIGTERM, libc::SIG_IGN);
+        libc::signal(libc::SIGHUP, libc::SIG_IGN);
     }
     let argv: Vec<String> = std::env::args().skip(1).collect();
     let args = match cli::parse(&argv) {
@@ -242,9 +246,16 @@ fn run(a: &Args) -> Result<(), String> {
     }
     let mut publishers = Vec::new();
     for e in &graph.pubs {
+        // Sensor streams may drop under congestion (the next frame replaces them); commands
+        // block instead, so a final zero Twist is never the sample that gets dropped.
+        let congestion = if e.topic.dds_type.starts_with("sensor_msgs::") {
+            CongestionControl::Drop
+        } else {
+            CongestionControl::Block
+        };
         let p = session
             .declare_publisher(e.key.clone())
-            .congestion_control(CongestionControl::Drop)
+            .congestion_control(congestion)
             .wait()
             .map_err(|err| declare_err("publisher", &e.key, err))?;
         publishers.push((p, 1i64));
