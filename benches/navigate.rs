@@ -2,7 +2,8 @@
 //! map window of 2r + 2 = 6 candidates, the naive per-candidate batch (the authors' pipeline:
 //! 6 × (k + 1) = 36 images through the encoder) against the feature cache (one new camera frame
 //! encoded, plus one new map node in the second cached variant). Rates are compared with the
-//! paper's 4 Hz control rate. `VISTA_BENCH_ITERS` sets the timed runs (default 5).
+//! paper's 4 Hz control rate. `VISTA_BENCH_ITERS` sets the timed runs (default 5);
+//! `VISTA_BENCH_NAIVE=0` leaves the naive case out (to profile the cached step alone).
 
 mod common;
 
@@ -52,21 +53,26 @@ fn main() {
 
     for (name, device) in common::backends() {
         let model = cfg.init(&device);
-        let mut naive = VistaPredictor::new(model.clone(), &cfg, map.clone(), device.clone())
-            .expect("predictor")
-            .with_mode(FeatureMode::Naive);
-        let mut t = 0;
-        let (naive_s, _) = common::time(
-            &format!("naive step, 6 candidates [{name}]"),
-            1,
-            iters,
-            || {
-                naive
-                    .predict(&context(t % (iters + 2)), &window(0))
-                    .expect("predict");
-                t += 1;
-            },
-        );
+        let naive_s = if std::env::var("VISTA_BENCH_NAIVE").is_ok_and(|v| v == "0") {
+            f64::NAN
+        } else {
+            let mut naive = VistaPredictor::new(model.clone(), &cfg, map.clone(), device.clone())
+                .expect("predictor")
+                .with_mode(FeatureMode::Naive);
+            let mut t = 0;
+            common::time(
+                &format!("naive step, 6 candidates [{name}]"),
+                1,
+                iters,
+                || {
+                    naive
+                        .predict(&context(t % (iters + 2)), &window(0))
+                        .expect("predict");
+                    t += 1;
+                },
+            )
+            .0
+        };
 
         // Cached, steady state: nodes already encoded, one new camera frame per step.
         let mut cached = VistaPredictor::new(model.clone(), &cfg, map.clone(), device.clone())
@@ -97,13 +103,20 @@ fn main() {
                 t += 1;
             },
         );
+        let or_na = |v: f64, digits: usize| {
+            if v.is_finite() {
+                format!("{v:.digits$}")
+            } else {
+                "n/a".to_string()
+            }
+        };
         println!(
-            "[{name}] naive {:.2} Hz, cached {:.2} Hz ({:.1}× faster), cached+new node {:.2} Hz ({:.1}×); paper control rate 4 Hz",
-            1.0 / naive_s,
+            "[{name}] naive {} Hz, cached {:.2} Hz ({}× faster), cached+new node {:.2} Hz ({}×); paper control rate 4 Hz",
+            or_na(1.0 / naive_s, 2),
             1.0 / cached_s,
-            naive_s / cached_s,
+            or_na(naive_s / cached_s, 1),
             1.0 / slide_s,
-            naive_s / slide_s
+            or_na(naive_s / slide_s, 1)
         );
     }
 }
