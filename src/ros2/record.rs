@@ -19,6 +19,11 @@ use super::robot::{image_rgb, odometry_pose};
 use crate::nav::topomap::{prepare_map_dir, write_meta, NodeRule, TopomapMeta};
 use crate::nav::Pose2;
 
+/// Odometry moves below this (m) are jitter, not path.
+const NOISE_FLOOR_M: f64 = 0.02;
+/// A larger step between two odometry messages is a reset, not motion.
+const MAX_ODOM_JUMP_M: f64 = 1.0;
+
 #[derive(Debug, Clone)]
 pub struct RecordOptions {
     pub out: PathBuf,
@@ -92,10 +97,22 @@ pub fn record_topomap<L: Link>(
                 .and_then(|m| odometry_pose(&m).map_err(anyhow::Error::msg))
             {
                 Ok(p) => {
-                    if let Some(q) = last_pose {
-                        travelled += ((p.x - q.x) as f64).hypot((p.y - q.y) as f64);
+                    // Path length in steps of at least NOISE_FLOOR_M from an anchor, so the
+                    // jitter of a standing robot's fused odometry adds no nodes.
+                    match last_pose {
+                        None => last_pose = Some(p),
+                        Some(q) => {
+                            let d = ((p.x - q.x) as f64).hypot((p.y - q.y) as f64);
+                            anyhow::ensure!(
+                                d <= MAX_ODOM_JUMP_M,
+                                "odometry jumped {d:.2} m between two messages (a reset?): the map's node poses would not be one path; record again"
+                            );
+                            if d >= NOISE_FLOOR_M {
+                                travelled += d;
+                                last_pose = Some(p);
+                            }
+                        }
                     }
-                    last_pose = Some(p);
                     odom = Some((p, r.at));
                 }
                 Err(e) => eprintln!("odometry message dropped: {e:#}"),
@@ -142,4 +159,105 @@ fn write_node(path: &Path, bytes: &[u8]) -> Result<()> {
     let tmp = path.with_extension("tmp");
     std::fs::write(&tmp, bytes).with_context(|| format!("writing {}", tmp.display()))?;
     std::fs::rename(&tmp, path).with_context(|| format!("writing {}", path.display()))
+}
+
+#[cfg(test)]
+mod tests {
+    use std::collections::VecDeque;
+
+    use super::*;
+    use crate::ros2::bridge::Received;
+    use crate::ros2::msgs::{Quaternion, Vector3};
+
+    /// Replays scripted samples, then reports nothing.
+    struct Script(VecDeque<Received>);
+
+    impl Link for Script {
+        fn publish(&mut self, _: usize, _: &[u8]) -> Result<()> {
+            anyhow::bail!("the recorder must not publish")
+        }
+        fn recv_until(&mut self, _: Instant) -> Result<Option<Received>> {
+            Ok(self.0.pop_front())
+        }
+        fn flush(&mut self) -> Result<()> {
+            Ok(())
+        }
+    }
+
+    fn odom(x: f64, y: f64) -> Vec<u8> {
+        Odometry {
+            position: Vector3 { x, y, z: 0.0 },
+            orientation: Quaternion::default(),
+            ..Odometry::default()
+        }
+        .encode()
+        .unwrap()
+    }
+
+    fn camera() -> Vec<u8> {
+        let mut jpeg = Vec::new();
+        image::RgbImage::new(8, 6)
+            .write_to(&mut std::io::Cursor::new(&mut jpeg), image::ImageFormat::Jpeg)
+            .unwrap();
+        CompressedImage {
+            format: "jpeg".into(),
+            data: jpeg,
+            ..CompressedImage::default()
+        }
+        .encode()
+        .unwrap()
+    }
+
+    fn run(samples: Vec<(usize, Vec<u8>)>) -> Result<TopomapMeta> {
+        let now = Instant::now();
+        let link = samples
+            .into_iter()
+            .map(|(subscriber, payload)| Received {
+                subscriber,
+                payload,
+                at: now,
+            })
+            .collect();
+        let dir = tempfile::tempdir().unwrap();
+        let opts = RecordOptions {
+            out: dir.path().join("map"),
+            camera_kind: CameraKind::Compressed,
+            every_m: 0.5,
+            overwrite: false,
+            duration: Some(Duration::from_millis(200)),
+            odom_timeout: Duration::from_secs(1),
+        };
+        record_topomap(&mut Script(link), &opts, &AtomicBool::new(false), |_, _| {})
+    }
+
+    #[test]
+    fn standing_jitter_adds_no_nodes_and_driving_does() {
+        // 200 odometry messages jittering ±5 mm around the origin (1.4 cm apart), a frame after each.
+        let mut s = vec![];
+        for i in 0..200 {
+            let j = if i % 2 == 0 { 0.005 } else { -0.005 };
+            s.push((SUB_ODOM, odom(j, -j)));
+            s.push((SUB_CAMERA, camera()));
+        }
+        assert_eq!(run(s.clone()).unwrap().frames.len(), 1, "jitter made nodes");
+        // Then 1.2 m forward in 5 cm steps: nodes at 0.5 and 1.0 m.
+        for i in 1..=24 {
+            s.push((SUB_ODOM, odom(0.05 * i as f64, 0.0)));
+            s.push((SUB_CAMERA, camera()));
+        }
+        let meta = run(s).unwrap();
+        assert_eq!(meta.frames.len(), 3, "{:?}", meta.poses);
+        assert!((meta.poses[1][0] - 0.5).abs() < 0.06, "{:?}", meta.poses);
+    }
+
+    #[test]
+    fn an_odometry_reset_is_an_error() {
+        let s = vec![
+            (SUB_ODOM, odom(0.0, 0.0)),
+            (SUB_CAMERA, camera()),
+            (SUB_ODOM, odom(7.0, 0.0)),
+        ];
+        let e = run(s).unwrap_err().to_string();
+        assert!(e.contains("odometry jumped 7.00 m"), "{e}");
+    }
 }
