@@ -197,7 +197,10 @@ mod tests {
     fn camera() -> Vec<u8> {
         let mut jpeg = Vec::new();
         image::RgbImage::new(8, 6)
-            .write_to(&mut std::io::Cursor::new(&mut jpeg), image::ImageFormat::Jpeg)
+            .write_to(
+                &mut std::io::Cursor::new(&mut jpeg),
+                image::ImageFormat::Jpeg,
+            )
             .unwrap();
         CompressedImage {
             format: "jpeg".into(),
