@@ -21,7 +21,7 @@ use vista::backend::Backend;
 use vista::data::frames::FrameSpec;
 use vista::eval::load_checkpoint;
 use vista::nav::topomap::{Topomap, TopomapMeta, TOPOMAP_META};
-use vista::nav::{NavArgs, Navigator, VistaPredictor};
+use vista::nav::{NavArgs, NavConfig, Navigator, VistaPredictor};
 use vista::ros2::args::{seconds, TopicArgs, ZenohArgs};
 use vista::ros2::bridge::Bridge;
 use vista::ros2::node::{install_shutdown_handler, run_node, NodeOptions, NodePredictor};
@@ -111,8 +111,12 @@ struct RecordArgs {
 const SCRIPTED_CONTEXT: usize = 5;
 const SCRIPTED_HORIZON: usize = 5;
 
-fn drive<P: NodePredictor>(a: &NavigateArgs, predictor: P, frames: FrameSpec) -> Result<()> {
-    let config = a.nav.resolve()?;
+fn drive<P: NodePredictor>(
+    a: &NavigateArgs,
+    config: NavConfig,
+    predictor: P,
+    frames: FrameSpec,
+) -> Result<()> {
     let mut nav = Navigator::new(predictor, config)?;
     let topics = a.topics.topics();
     let opts = NodeOptions {
@@ -146,6 +150,7 @@ fn drive<P: NodePredictor>(a: &NavigateArgs, predictor: P, frames: FrameSpec) ->
 }
 
 fn navigate(a: NavigateArgs) -> Result<()> {
+    let config = a.nav.resolve()?;
     let map = Topomap::open(&a.topomap)?;
     if a.scripted {
         let path = a.topomap.join(TOPOMAP_META);
@@ -160,14 +165,14 @@ fn navigate(a: NavigateArgs) -> Result<()> {
             meta.poses.len(),
             map.len()
         );
-        let step = a.nav.resolve()?.step_size() as f64;
+        let step = config.step_size() as f64;
         let nodes = meta.poses.iter().map(|p| [p[0], p[1]]).collect();
         let predictor = PathPredictor::new(nodes, step, SCRIPTED_CONTEXT, SCRIPTED_HORIZON)?;
         let frames = FrameSpec {
             size: [96, 96],
             crop_aspect: None,
         };
-        return drive(&a, predictor, frames);
+        return drive(&a, config, predictor, frames);
     }
     let checkpoint = a.checkpoint.as_ref().expect("clap requires --checkpoint");
     let device = a.backend.device().map_err(anyhow::Error::msg)?;
@@ -175,7 +180,7 @@ fn navigate(a: NavigateArgs) -> Result<()> {
     let images = map.load_images(&frames)?;
     let mut predictor = VistaPredictor::new(model, &model_cfg, images, device)?;
     predictor.precompute_map()?;
-    drive(&a, predictor, frames)
+    drive(&a, config, predictor, frames)
 }
 
 fn record(a: RecordArgs) -> Result<()> {

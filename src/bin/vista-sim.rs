@@ -241,13 +241,7 @@ fn robot(a: RobotArgs) -> Result<()> {
         }
     };
     let t = a.topics.topics();
-    let (pubs, subs) = robot_topics(
-        &t.camera,
-        t.camera_kind,
-        &t.odom,
-        &t.cmd_vel,
-        &t.reached_goal,
-    );
+    let (pubs, subs) = robot_topics(&t);
     let cfg = a.zenoh.bridge_config("vista_sim_robot", pubs, subs)?;
     let opts = SimRobotOptions {
         robot: RobotParams {

@@ -103,11 +103,15 @@ impl Topics {
 
     /// The node's subscriptions, in the `SUB_*` slot order.
     pub fn subscribers(&self) -> Vec<Topic> {
-        let camera = match self.camera_kind {
+        vec![self.camera_topic(), Topic::of::<Odometry>(&self.odom)]
+    }
+
+    /// The camera topic with the message type `camera_kind` says.
+    pub fn camera_topic(&self) -> Topic {
+        match self.camera_kind {
             CameraKind::Raw => Topic::of::<Image>(&self.camera),
             CameraKind::Compressed => Topic::of::<CompressedImage>(&self.camera),
-        };
-        vec![camera, Topic::of::<Odometry>(&self.odom)]
+        }
     }
 }
 

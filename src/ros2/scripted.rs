@@ -11,9 +11,10 @@
 use anyhow::{bail, Result};
 
 use super::node::NodePredictor;
-use crate::geometry::{distance, to_local, Point};
+use crate::eval::closed_loop::oracle::{along_route, OnRoute};
+use crate::geometry::Point;
 use crate::nav::{Context, Pose2, Prediction, Predictor};
-use crate::sim::Route;
+use crate::sim::{Pose, Route};
 
 pub struct PathPredictor {
     nodes: Vec<Point>,
@@ -63,39 +64,30 @@ impl Predictor for PathPredictor {
         let Some(pose) = self.pose else {
             bail!("scripted predictor: no odometry observed yet");
         };
-        let p = [pose.x as f64, pose.y as f64];
+        let pose = Pose {
+            x: pose.x as f64,
+            y: pose.y as f64,
+            yaw: pose.yaw as f64,
+        };
         let (s, _) = self
             .route
-            .project_between(p, self.arc - 0.5, self.arc + 2.0);
+            .project_between([pose.x, pose.y], self.arc - 0.5, self.arc + 2.0);
         self.arc = s;
-        let waypoints: Vec<[f32; 4]> = (1..=self.horizon)
-            .map(|j| {
-                let (q, heading) = self.route.at(s + j as f64 * self.step);
-                let l = to_local(p, pose.yaw as f64, q);
-                let dyaw = heading - pose.yaw as f64;
-                [
-                    (l[0] / self.step) as f32,
-                    (l[1] / self.step) as f32,
-                    dyaw.cos() as f32,
-                    dyaw.sin() as f32,
-                ]
-            })
-            .collect();
-        candidates
-            .iter()
-            .map(|&i| {
-                let Some(&node) = self.nodes.get(i) else {
-                    bail!(
-                        "scripted predictor: node {i} is outside the map of {}",
-                        self.nodes.len()
-                    );
-                };
-                Ok(Prediction {
-                    distance: (distance(p, node) / self.step) as f32,
-                    waypoints: waypoints.clone(),
-                })
-            })
-            .collect()
+        // No stop short of the end: `Route::at` holds the last point beyond it.
+        let at = OnRoute {
+            s,
+            stop: f64::INFINITY,
+        };
+        along_route(
+            &self.route,
+            &self.nodes,
+            pose,
+            at,
+            self.step,
+            self.horizon,
+            candidates,
+            "scripted predictor",
+        )
     }
 }
 

@@ -15,7 +15,7 @@ use super::bridge::Topic;
 use super::msgs::{
     Bool, CompressedImage, Header, Image, Message, Odometry, Quaternion, Time, Twist, Vector3,
 };
-use super::node::{CameraKind, Link, Ticker};
+use super::node::{CameraKind, Link, Ticker, Topics};
 use crate::geometry::{distance, Point};
 use crate::sim::{render, Camera, Pose, Robot, RobotParams, World};
 
@@ -26,21 +26,15 @@ pub const PUB_ODOM: usize = 1;
 pub const SUB_CMD_VEL: usize = 0;
 pub const SUB_REACHED_GOAL: usize = 1;
 
-/// The robot's topics: what it publishes, then what it subscribes to, in slot order.
-pub fn robot_topics(
-    camera: &str,
-    kind: CameraKind,
-    odom: &str,
-    cmd_vel: &str,
-    reached_goal: &str,
-) -> (Vec<Topic>, Vec<Topic>) {
-    let cam = match kind {
-        CameraKind::Raw => Topic::of::<Image>(camera),
-        CameraKind::Compressed => Topic::of::<CompressedImage>(camera),
-    };
+/// The robot's side of the node's topics: what it publishes (camera, odometry), then what it
+/// subscribes to (`/cmd_vel`, the goal flag), in slot order.
+pub fn robot_topics(t: &Topics) -> (Vec<Topic>, Vec<Topic>) {
     (
-        vec![cam, Topic::of::<Odometry>(odom)],
-        vec![Topic::of::<Twist>(cmd_vel), Topic::of::<Bool>(reached_goal)],
+        vec![t.camera_topic(), Topic::of::<Odometry>(&t.odom)],
+        vec![
+            Topic::of::<Twist>(&t.cmd_vel),
+            Topic::of::<Bool>(&t.reached_goal),
+        ],
     )
 }
 

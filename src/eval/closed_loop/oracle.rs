@@ -158,39 +158,78 @@ impl Predictor for RoutePredictor {
         let Some(st) = self.state else {
             bail!("oracle: no ground truth observed before the step");
         };
-        let pt = [st.pose.x, st.pose.y];
-        let rel = |heading: f64| {
-            let d = heading - st.pose.yaw;
-            (d.cos() as f32, d.sin() as f32)
-        };
-        let waypoints: Vec<[f32; 4]> = (0..self.horizon)
-            .map(|j| {
-                let a = (st.s + (j + 1) as f64 * st.step).min(st.stop);
-                if a - st.s <= 1e-3 {
-                    // Nowhere to go: stay, facing along the route.
-                    let (c, s) = rel(self.route.at(st.s).1);
-                    return [0.0, 0.0, c, s];
-                }
-                let (q, h) = self.route.at(a);
-                let l = to_local(pt, st.pose.yaw, q);
-                let (c, s) = rel(h);
-                [(l[0] / st.step) as f32, (l[1] / st.step) as f32, c, s]
-            })
-            .collect();
-        candidates
-            .iter()
-            .map(|&c| {
-                let Some(&node) = self.nodes.get(c) else {
-                    bail!(
-                        "oracle: candidate {c} is outside the map of {} nodes",
-                        self.nodes.len()
-                    );
-                };
-                Ok(Prediction {
-                    distance: (distance(pt, node) / st.step) as f32,
-                    waypoints: waypoints.clone(),
-                })
-            })
-            .collect()
+        along_route(
+            &self.route,
+            &self.nodes,
+            st.pose,
+            OnRoute {
+                s: st.s,
+                stop: st.stop,
+            },
+            st.step,
+            self.horizon,
+            candidates,
+            "oracle",
+        )
     }
+}
+
+/// Where a robot is on a route: the arc of its projection, and the furthest arc it may be
+/// sent to.
+#[derive(Debug, Clone, Copy)]
+pub struct OnRoute {
+    pub s: f64,
+    pub stop: f64,
+}
+
+/// What a perfect model answers for a robot at `pose` projected at `at` on `route`: for each
+/// candidate, the distance to its node over `step`, and as waypoints the route ahead every
+/// `step` (never beyond `at.stop`; where nothing is left, stay facing along the route) in the
+/// robot frame over `step`. Every candidate gets the same waypoints. `who` names the predictor
+/// in errors.
+#[allow(clippy::too_many_arguments)]
+pub fn along_route(
+    route: &Route,
+    nodes: &[Point],
+    pose: Pose,
+    at: OnRoute,
+    step: f64,
+    horizon: usize,
+    candidates: &[usize],
+    who: &str,
+) -> Result<Vec<Prediction>> {
+    let pt = [pose.x, pose.y];
+    let rel = |heading: f64| {
+        let d = heading - pose.yaw;
+        (d.cos() as f32, d.sin() as f32)
+    };
+    let waypoints: Vec<[f32; 4]> = (0..horizon)
+        .map(|j| {
+            let a = (at.s + (j + 1) as f64 * step).min(at.stop);
+            if a - at.s <= 1e-3 {
+                // Nowhere to go: stay, facing along the route.
+                let (c, s) = rel(route.at(at.s).1);
+                return [0.0, 0.0, c, s];
+            }
+            let (q, h) = route.at(a);
+            let l = to_local(pt, pose.yaw, q);
+            let (c, s) = rel(h);
+            [(l[0] / step) as f32, (l[1] / step) as f32, c, s]
+        })
+        .collect();
+    candidates
+        .iter()
+        .map(|&c| {
+            let Some(&node) = nodes.get(c) else {
+                bail!(
+                    "{who}: candidate {c} is outside the map of {} nodes",
+                    nodes.len()
+                );
+            };
+            Ok(Prediction {
+                distance: (distance(pt, node) / step) as f32,
+                waypoints: waypoints.clone(),
+            })
+        })
+        .collect()
 }
