@@ -106,6 +106,36 @@ enum SimCmd {
     Map(MapArgs),
     /// Be a ROS 2 robot: publish camera and odometry in real time, drive under /cmd_vel.
     Robot(Box<RobotArgs>),
+    /// Pretrain a VISTA config's encoder on views of the training worlds (the stand-in for
+    /// DINOv3's weights) and write it as a Hugging Face folder for `--init-encoder`.
+    PretrainEncoder(PretrainArgs),
+}
+
+#[derive(clap::Args)]
+struct PretrainArgs {
+    /// The VISTA training config whose `model.encoder`, image size, crop and data preset are used.
+    #[arg(long)]
+    config: PathBuf,
+    /// Output folder (config.json, model.safetensors, pretrain.json).
+    #[arg(long)]
+    out: PathBuf,
+    #[arg(long, default_value_t = 24576)]
+    images: usize,
+    #[arg(long, default_value_t = 1024)]
+    val_images: usize,
+    #[arg(long, default_value_t = 3000)]
+    steps: u64,
+    #[arg(long, default_value_t = 64)]
+    batch: usize,
+    #[arg(long, default_value_t = 1e-3)]
+    lr: f64,
+    /// Depth labels per view.
+    #[arg(long, default_value_t = 16)]
+    columns: usize,
+    #[arg(long, default_value_t = 0)]
+    seed: u64,
+    #[arg(long, default_value = "flex")]
+    backend: Backend,
 }
 
 #[derive(clap::Args)]
@@ -522,12 +552,55 @@ fn run(cli: Cli) -> Result<()> {
     Ok(())
 }
 
+fn pretrain_encoder(a: PretrainArgs) -> Result<()> {
+    use vista::train::pretrain::{pretrain, save, PretrainConfig};
+    let tc = vista::train::config::TrainConfig::from_file(&a.config)?;
+    let name = tc.data.synth_preset.as_deref().with_context(|| {
+        format!(
+            "{}: data.synth_preset names the training worlds to render; it is not set",
+            a.config.display()
+        )
+    })?;
+    let preset = <vista::data::synth::Preset as clap::ValueEnum>::from_str(name, true)
+        .map_err(|e| anyhow::anyhow!("{}: data.synth_preset: {e}", a.config.display()))?;
+    // The seed `vista-train` generates the preset's datasets with: the same worlds.
+    let synth_seed = vista::data::synth::SynthArgs::new(&tc.data.root, preset).seed;
+    let cfg = PretrainConfig {
+        encoder: tc.model.encoder.clone(),
+        image_size: tc.model.image_size,
+        crop_aspect: tc.data.loader.crop_aspect,
+        images: a.images,
+        val_images: a.val_images,
+        steps: a.steps,
+        batch: a.batch,
+        lr: a.lr,
+        warmup_steps: (a.steps / 20).max(1),
+        columns: a.columns,
+        seed: a.seed,
+    };
+    let (_, cam) = vista::data::synth::preset_specs(preset);
+    let worlds = vista::data::synth::preset_worlds(preset, synth_seed)?;
+    let device = a.backend.device().map_err(anyhow::Error::msg)?;
+    let (encoder, report) = pretrain(&cfg, &worlds, &cam, &device, &mut |l| println!("{l}"))?;
+    save(&encoder, &report, &a.out)?;
+    println!(
+        "wrote {} ({:.0} s; held-out log-depth MSE {:.4} → {:.4}, label variance {:.4})",
+        a.out.display(),
+        report.seconds,
+        report.val_mse_start,
+        report.val_mse_end,
+        report.val_label_variance
+    );
+    Ok(())
+}
+
 fn main() -> ExitCode {
     vista::backend::tune_allocator();
     let cli = Cli::parse();
     let result = match cli.cmd {
         Some(SimCmd::Map(a)) => write_map(a),
         Some(SimCmd::Robot(a)) => robot(*a),
+        Some(SimCmd::PretrainEncoder(a)) => pretrain_encoder(a),
         None => run(cli),
     };
     match result {

@@ -393,6 +393,22 @@ pub fn render(world: &World, pose: Pose, cam: &Camera) -> RgbImage {
     img
 }
 
+/// The depth along the optical axis (metres) of the wall each of `n` evenly spaced image
+/// columns sees, left to right: the geometry a rendered frame shows, as a label for
+/// pretraining an encoder on this world (`train::pretrain`).
+pub fn column_depths(world: &World, pose: Pose, cam: &Camera, n: usize) -> Vec<f64> {
+    let f = cam.focal();
+    let w = cam.width as f64;
+    let (fx, fy) = (pose.yaw.cos(), pose.yaw.sin());
+    let (rx, ry) = (fy, -fx);
+    (0..n)
+        .map(|k| {
+            let xc = ((k as f64 + 0.5) / n as f64 * w - w / 2.0) / f;
+            cast(world, pose.x, pose.y, fx + xc * rx, fy + xc * ry).perp
+        })
+        .collect()
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;

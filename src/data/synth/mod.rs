@@ -385,6 +385,28 @@ impl Place {
     }
 }
 
+/// Every world a preset's datasets drive (dataset by dataset), with the recorded route of
+/// the scenario worlds: what the encoder pretraining (`train::pretrain`) renders from, so it
+/// sees exactly the training worlds and never an evaluation seed.
+pub fn preset_worlds(preset: Preset, seed: u64) -> anyhow::Result<Vec<(World, Option<Vec<Pose>>)>> {
+    let (specs, _) = preset_specs(preset);
+    let mut out = Vec::new();
+    for s in &specs {
+        let places = (0..s.world_count())
+            .into_par_iter()
+            .map(|w| Place::build(s, seed, w))
+            .collect::<anyhow::Result<Vec<_>>>()?;
+        out.extend(places.into_iter().map(|p| match p {
+            Place::Generated(world) => (world, None),
+            Place::Route(sc) => {
+                let sc = *sc;
+                (sc.world, Some(sc.recording))
+            }
+        }));
+    }
+    Ok(out)
+}
+
 /// What [`run`] wrote.
 #[derive(Debug, Clone)]
 pub struct SynthReport {
