@@ -563,6 +563,68 @@ pub fn drive_route(
     Ok(rec.frames)
 }
 
+/// A recovery drive: the robot starts off a recorded route, displaced sideways and turned as a
+/// deployed robot drifts, and drives back onto it and along it by the same pure pursuit,
+/// recording at most `max_frames` frames. Recorded routes alone show only the centre line, so a
+/// model trained on them has never seen the way back from a drift; these drives label it with
+/// the expert's return. Starts at a random arc of `route` (its recorded poses); the offset is
+/// up to `max_offset` metres (shrunk until the robot keeps `params.radius` from walls) and the
+/// heading error up to `max_turn` radians. Tries 8 draws; errors if none stays clear.
+pub fn drive_recovery(
+    world: &World,
+    params: &DriveParams,
+    route: &[Pose],
+    (max_offset, max_turn): (f64, f64),
+    max_frames: usize,
+    rng: &mut SplitMix64,
+) -> anyhow::Result<Vec<Pose>> {
+    params.validate()?;
+    anyhow::ensure!(route.len() >= 8, "drive: the route is too short to recover onto");
+    let (ds, win) = smoothing(world, params);
+    let mut last_err = None;
+    for _ in 0..8 {
+        // Leave room after the start to return and then follow for a while.
+        let k = rng.below((route.len() * 3 / 4) as u64) as usize;
+        let p = route[k];
+        let side = if rng.next_f64() < 0.5 { -1.0 } else { 1.0 };
+        let mut off = side * rng.uniform(0.3, 1.0) * max_offset;
+        let turn = rng.uniform(-max_turn, max_turn);
+        let mut start = None;
+        for _ in 0..6 {
+            let q = Pose {
+                x: p.x - off * p.yaw.sin(),
+                y: p.y + off * p.yaw.cos(),
+                yaw: wrap(p.yaw + turn),
+            };
+            if world.clearance(q.x, q.y, 1.0) >= params.radius + 0.03 {
+                start = Some(q);
+                break;
+            }
+            off *= 0.6;
+        }
+        let Some(start) = start else { continue };
+        let raw: Vec<(f64, f64)> = route[k..].iter().map(|q| (q.x, q.y)).collect();
+        // The robot rejoins a little ahead of where it was pushed off.
+        let path = smooth_path(&raw, ds, win);
+        let mut rec = Recorder {
+            params,
+            pose: start,
+            v: 0.0,
+            frames: vec![start],
+            step: 0,
+            max_steps: max_frames * SUB * 20,
+            max_frames,
+        };
+        match rec.follow(world, &path, ds, rng) {
+            Ok(()) => return Ok(rec.frames),
+            Err(e) => last_err = Some(e),
+        }
+    }
+    Err(last_err
+        .unwrap_or_else(|| anyhow::anyhow!("no clear start off the route"))
+        .context("drive: no collision-free recovery drive in 8 attempts"))
+}
+
 /// Mean distance between consecutive recorded positions (metres per frame).
 pub fn mean_step(poses: &[Pose]) -> f64 {
     if poses.len() < 2 {
@@ -616,5 +678,36 @@ mod tests {
         }
         let m = mean_step(&a);
         assert!(m > 0.05 && m < 0.2, "mean step {m}");
+    }
+
+    #[test]
+    fn recovery_drives_return_to_the_route() {
+        use crate::sim::{Scenario, ScenarioKind};
+        let sc = Scenario::new(ScenarioKind::SharpTurn, 3).unwrap();
+        let route: Vec<(f64, f64)> = sc.recording.iter().map(|p| (p.x, p.y)).collect();
+        let off = |x: f64, y: f64| {
+            route
+                .iter()
+                .map(|r| ((r.0 - x).powi(2) + (r.1 - y).powi(2)).sqrt())
+                .fold(f64::INFINITY, f64::min)
+        };
+        let mut starts = Vec::new();
+        for seed in 0..6 {
+            let mut rng = SplitMix64::new(seed);
+            let d = drive_recovery(&sc.world, &sc.drive, &sc.recording, (0.35, 0.6), 120, &mut rng)
+                .unwrap();
+            assert!(d.len() > 20 && d.len() <= 120, "{} frames", d.len());
+            for q in &d {
+                assert!(sc.world.clearance(q.x, q.y, 1.0) >= sc.drive.radius);
+            }
+            starts.push(off(d[0].x, d[0].y));
+            // Back on the route (within 8 cm) by the last quarter of the drive.
+            let tail = &d[d.len() * 3 / 4..];
+            let worst = tail.iter().map(|q| off(q.x, q.y)).fold(0.0, f64::max);
+            assert!(worst < 0.08, "seed {seed}: still {worst:.3} m off at the end");
+        }
+        // The starts are off the route by decimetres, not all at the same distance.
+        let max = starts.iter().cloned().fold(0.0, f64::max);
+        assert!(max > 0.15, "starts {starts:?}");
     }
 }

@@ -13,7 +13,7 @@ pub mod route;
 pub mod scenario;
 pub mod world;
 
-pub use drive::{drive_route, mean_step, DriveParams, Planner};
+pub use drive::{drive_recovery, drive_route, mean_step, DriveParams, Planner};
 pub use render::{render, Camera, Pose};
 pub use robot::{Collision, Noise, Robot, RobotParams};
 pub use route::Route;

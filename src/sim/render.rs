@@ -423,6 +423,33 @@ mod tests {
     }
 
     #[test]
+    fn column_depths_are_the_distance_to_the_wall_ahead() {
+        // 0.5 m cells: free x ∈ [0.5, 4.5), y ∈ [0.5, 1.0); the east wall face is at x = 4.5.
+        let world = World::from_ascii(
+            &["##########", "#........#", "##########"],
+            &crate::sim::WorldParams::indoor(),
+            1,
+        )
+        .unwrap();
+        let pose = Pose {
+            x: 1.5,
+            y: 0.75,
+            yaw: 0.0,
+        };
+        let cam = Camera::demo();
+        let d = column_depths(&world, pose, &cam, 8);
+        assert_eq!(d.len(), 8);
+        // The two middle columns look almost straight along the 0.5 m corridor, over 3 m to the
+        // end wall; the outer ones hit the side walls 0.25 m away within a metre.
+        for k in [3, 4] {
+            assert!((d[k] - 3.0).abs() < 1e-9, "column {k}: {}", d[k]);
+        }
+        assert!(d[0] < 1.0 && d[7] < 1.0, "{d:?}");
+        // Symmetric: the robot is on the corridor's centre line.
+        assert!((d[0] - d[7]).abs() < 1e-9 && (d[2] - d[5]).abs() < 1e-9, "{d:?}");
+    }
+
+    #[test]
     fn resolve_fades() {
         assert_eq!(resolve(1.0, 0.1), 1.0);
         assert_eq!(resolve(1.0, 2.0), 0.0);

@@ -120,6 +120,18 @@ pub struct DatasetSpec {
     /// deployed robot starts from rest, so its first contexts are identical frames with zero
     /// history; without such starts in training, VISTA sees a zero history only at stops.
     pub start_wait_s: (f64, f64),
+    /// Route datasets only: trajectories past the first `world_count` are recovery drives
+    /// ([`drive::drive_recovery`]) of up to `frames` frames from a start up to `max_offset` m
+    /// off the route and `max_turn` rad off its heading.
+    pub recovery: Option<Recovery>,
+}
+
+/// See [`DatasetSpec::recovery`].
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Recovery {
+    pub max_offset: f64,
+    pub max_turn: f64,
+    pub frames: usize,
 }
 
 impl DatasetSpec {
@@ -233,6 +245,7 @@ pub fn preset_specs(preset: Preset) -> (Vec<DatasetSpec>, Camera) {
             trajectories: traj[0],
             min_rate_hz: 2.0,
             start_wait_s: (0.0, 0.0),
+            recovery: None,
         },
         DatasetSpec {
             name: "synth_mid".into(),
@@ -242,6 +255,7 @@ pub fn preset_specs(preset: Preset) -> (Vec<DatasetSpec>, Camera) {
             trajectories: traj[1],
             min_rate_hz: 2.0,
             start_wait_s: (0.0, 0.0),
+            recovery: None,
         },
         DatasetSpec {
             name: "synth_fast".into(),
@@ -251,6 +265,7 @@ pub fn preset_specs(preset: Preset) -> (Vec<DatasetSpec>, Camera) {
             trajectories: traj[2],
             min_rate_hz: 2.0,
             start_wait_s: (0.0, 0.0),
+            recovery: None,
         },
     ];
     (specs, cam)
@@ -298,11 +313,23 @@ fn sim_specs() -> (Vec<DatasetSpec>, Camera) {
         // Up to 4 s: at 8 Hz and the largest spacing (4) a context spans 2 s, so some
         // contexts lie wholly in the wait and others straddle the drive-off.
         start_wait_s: (1.0, 4.0),
+        recovery: None,
+    };
+    // Per route world: the recording, then two recovery drives of up to 30 s (8 Hz) or 60 s
+    // (4 Hz) from up to 0.35 m and 0.6 rad off the route.
+    let recovering = |s: DatasetSpec, frames: usize| DatasetSpec {
+        trajectories: 3 * s.trajectories,
+        recovery: Some(Recovery {
+            max_offset: 0.35,
+            max_turn: 0.6,
+            frames,
+        }),
+        ..s
     };
     let specs = vec![
-        spec("sim_slow", Worlds::Routes(50), route(0.15, 8.0), 50),
-        spec("sim_mid", Worlds::Routes(50), route(0.3, 8.0), 50),
-        spec("sim_fast", Worlds::Routes(50), route(0.7, 4.0), 50),
+        recovering(spec("sim_slow", Worlds::Routes(50), route(0.15, 8.0), 50), 240),
+        recovering(spec("sim_mid", Worlds::Routes(50), route(0.3, 8.0), 50), 240),
+        recovering(spec("sim_fast", Worlds::Routes(50), route(0.7, 4.0), 50), 240),
         spec("sim_wander", Worlds::Generated(25), wander, 50),
     ];
     (specs, Camera::demo())
@@ -367,6 +394,7 @@ impl Place {
         &self,
         planner: Option<&Planner>,
         spec: &DatasetSpec,
+        recovery: bool,
         rng: &mut SplitMix64,
     ) -> anyhow::Result<Vec<Pose>> {
         match (self, planner) {
@@ -374,8 +402,19 @@ impl Place {
                 let (lo, hi) = spec.start_wait_s;
                 let wait = if hi > 0.0 { rng.uniform(lo, hi) } else { 0.0 };
                 let n = (wait * spec.drive.rate_hz).round() as usize;
-                let mut poses = vec![sc.recording[0]; n];
-                poses.extend_from_slice(&sc.recording);
+                let drive = match spec.recovery.filter(|_| recovery) {
+                    Some(r) => drive::drive_recovery(
+                        &sc.world,
+                        &spec.drive,
+                        &sc.recording,
+                        (r.max_offset, r.max_turn),
+                        r.frames,
+                        rng,
+                    )?,
+                    None => sc.recording.clone(),
+                };
+                let mut poses = vec![drive[0]; n];
+                poses.extend_from_slice(&drive);
                 poses.truncate(spec.drive.frames.max(2));
                 Ok(poses)
             }
@@ -541,8 +580,9 @@ pub fn run(args: &SynthArgs) -> anyhow::Result<SynthReport> {
             let w = t % spec.world_count();
             let place = &worlds[d][w];
             let mut rng = SplitMix64::derive(spec.world_seed(args.seed), &[t as u64]);
+            let recovery = t >= spec.world_count();
             let poses = place
-                .drive(planners[d][w].as_ref(), spec, &mut rng)
+                .drive(planners[d][w].as_ref(), spec, recovery, &mut rng)
                 .with_context(|| format!("{}/{name}", spec.name))?;
             let dir = args.out.join(&spec.name).join(&name);
             write::write_trajectory(&dir, &poses, args.jpeg_quality, |p| {
