@@ -569,7 +569,8 @@ pub fn drive_route(
 /// model trained on them has never seen the way back from a drift; these drives label it with
 /// the expert's return. Starts at a random arc of `route` (its recorded poses); the offset is
 /// up to `max_offset` metres (shrunk until the robot keeps `params.radius` from walls) and the
-/// heading error up to `max_turn` radians. Tries 8 draws; errors if none stays clear.
+/// heading error up to `max_turn` radians. Tries 12 draws, halving the push every 4;
+/// errors if none stays clear.
 pub fn drive_recovery(
     world: &World,
     params: &DriveParams,
@@ -580,15 +581,17 @@ pub fn drive_recovery(
 ) -> anyhow::Result<Vec<Pose>> {
     params.validate()?;
     anyhow::ensure!(route.len() >= 8, "drive: the route is too short to recover onto");
-    let (ds, win) = smoothing(world, params);
+    let (ds, _) = smoothing(world, params);
     let mut last_err = None;
-    for _ in 0..8 {
+    for attempt in 0..12 {
+        // A fast robot cannot recover from every push: halve the push every 4 failures.
+        let push = 0.5f64.powi(attempt / 4);
         // Leave room after the start to return and then follow for a while.
         let k = rng.below((route.len() * 3 / 4) as u64) as usize;
         let p = route[k];
         let side = if rng.next_f64() < 0.5 { -1.0 } else { 1.0 };
-        let mut off = side * rng.uniform(0.3, 1.0) * max_offset;
-        let turn = rng.uniform(-max_turn, max_turn);
+        let mut off = side * rng.uniform(0.3, 1.0) * max_offset * push;
+        let turn = rng.uniform(-max_turn, max_turn) * push;
         let mut start = None;
         for _ in 0..6 {
             let q = Pose {
@@ -604,8 +607,9 @@ pub fn drive_recovery(
         }
         let Some(start) = start else { continue };
         let raw: Vec<(f64, f64)> = route[k..].iter().map(|q| (q.x, q.y)).collect();
-        // The robot rejoins a little ahead of where it was pushed off.
-        let path = smooth_path(&raw, ds, win);
+        // Resampled, not smoothed again: the recording already is the smoothed, cornered path,
+        // and smoothing it twice cuts corners closer to the walls.
+        let path = smooth_path(&raw, ds, 0);
         let mut rec = Recorder {
             params,
             pose: start,
@@ -622,7 +626,7 @@ pub fn drive_recovery(
     }
     Err(last_err
         .unwrap_or_else(|| anyhow::anyhow!("no clear start off the route"))
-        .context("drive: no collision-free recovery drive in 8 attempts"))
+        .context("drive: no collision-free recovery drive in 12 attempts"))
 }
 
 /// Mean distance between consecutive recorded positions (metres per frame).

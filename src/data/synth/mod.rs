@@ -402,17 +402,28 @@ impl Place {
                 let (lo, hi) = spec.start_wait_s;
                 let wait = if hi > 0.0 { rng.uniform(lo, hi) } else { 0.0 };
                 let n = (wait * spec.drive.rate_hz).round() as usize;
-                let drive = match spec.recovery.filter(|_| recovery) {
-                    Some(r) => drive::drive_recovery(
-                        &sc.world,
-                        &spec.drive,
-                        &sc.recording,
-                        (r.max_offset, r.max_turn),
-                        r.frames,
-                        rng,
-                    )?,
-                    None => sc.recording.clone(),
-                };
+                // A route too tight for any recovery at this speed gets its recording again.
+                let drive = spec
+                    .recovery
+                    .filter(|_| recovery)
+                    .and_then(|r| {
+                        drive::drive_recovery(
+                            &sc.world,
+                            &spec.drive,
+                            &sc.recording,
+                            (r.max_offset, r.max_turn),
+                            r.frames,
+                            rng,
+                        )
+                        .map_err(|e| {
+                            eprintln!(
+                                "note: {}: {e:#}; this trajectory repeats the recording",
+                                spec.name
+                            )
+                        })
+                        .ok()
+                    })
+                    .unwrap_or_else(|| sc.recording.clone());
                 let mut poses = vec![drive[0]; n];
                 poses.extend_from_slice(&drive);
                 poses.truncate(spec.drive.frames.max(2));
