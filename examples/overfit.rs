@@ -296,7 +296,7 @@ fn main() -> anyhow::Result<()> {
         let (mut dist, mut act) = (0.0f64, 0.0f64);
         let mut preds = Vec::new();
         for (i, b) in batches.iter().enumerate() {
-            let (loss, g) = trainer.micro_step(b, i);
+            let (loss, g) = trainer.micro_step(b, i)?;
             let w = b.len() as f64 / n as f64;
             let mut g = g;
             scale(&mut g, w);

@@ -527,3 +527,66 @@ fn near_stationary_trajectories_give_no_samples() {
     assert_eq!(p.kind, ProblemKind::Stationary);
     assert!(p.detail.contains("min_mean_step"), "{}", p.detail);
 }
+
+#[test]
+fn mined_negatives_take_another_trajectorys_goal_at_the_largest_distance() {
+    let trajs = (0..3)
+        .map(|i| along_x(&format!("t{i}"), steps(120, 0.05)))
+        .collect::<Vec<_>>();
+    let plain = SampleIndex::new(
+        SampleConfig::default(),
+        vec![("d".into(), dataset(4.0, 0), trajs.clone())],
+    )
+    .unwrap();
+    let cfg = SampleConfig {
+        negative_prob: 0.25,
+        ..SampleConfig::default()
+    };
+    let idx = SampleIndex::new(cfg, vec![("d".into(), dataset(4.0, 0), trajs)]).unwrap();
+    let (mut negatives, mut total) = (0usize, 0usize);
+    for epoch in 0..20 {
+        for i in 0..idx.len() {
+            let k = idx.draw(7, epoch, i);
+            let p = plain.draw(7, epoch, i);
+            // Negatives are drawn after s and g: those are the draws of a config without them.
+            assert_eq!(
+                (k.traj, k.time, k.spacing, k.goal_offset),
+                (p.traj, p.time, p.spacing, p.goal_offset)
+            );
+            total += 1;
+            let s = idx.get(&k).unwrap();
+            match k.negative {
+                Some((nt, nf)) => {
+                    negatives += 1;
+                    assert_ne!(nt, k.traj);
+                    assert_eq!(s.goal_image, PathBuf::from(format!("t{nt}/{nf}.jpg")));
+                    assert_eq!(s.distance, 20.0);
+                    assert!(!s.action_mask);
+                    // Everything but the goal is the positive sample's.
+                    let own = plain.get(&p).unwrap();
+                    assert_eq!(s.waypoints, own.waypoints);
+                    assert_eq!(s.history, own.history);
+                    assert_eq!(s.obs_images, own.obs_images);
+                }
+                None => assert_eq!(s, plain.get(&p).unwrap()),
+            }
+        }
+    }
+    // 0.25 of the draws, within 5 sd.
+    let expect = total as f64 * 0.25;
+    let sd = (total as f64 * 0.25 * 0.75).sqrt();
+    assert!(
+        (negatives as f64 - expect).abs() < 5.0 * sd,
+        "{negatives} negatives in {total} draws"
+    );
+    // A bad negative key is an error naming it, not a panic.
+    let mut bad = idx.draw(7, 0, 0);
+    bad.negative = Some((1, 10_000));
+    let e = idx.get(&bad).unwrap_err().to_string();
+    assert!(e.contains("negative goal"), "{e}");
+    let bad_cfg = SampleConfig {
+        negative_prob: 1.0,
+        ..SampleConfig::default()
+    };
+    assert!(bad_cfg.validate().unwrap_err().contains("negative_prob"));
+}

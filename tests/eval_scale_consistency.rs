@@ -119,6 +119,7 @@ fn a_consistent_predictor_has_zero_error_and_zero_loss() {
                 time: r.time,
                 spacing: 3,
                 goal_offset: 1,
+                negative: None,
             })
             .unwrap();
         sample

@@ -20,7 +20,10 @@ fn pretraining_learns_depth_and_writes_a_loadable_encoder() {
         1_000_004,
     )
     .unwrap();
-    let worlds = vec![(sc.world.clone(), Some(sc.recording.clone())), (building, None)];
+    let worlds = vec![
+        (sc.world.clone(), Some(sc.recording.clone())),
+        (building, None),
+    ];
     let cam = Camera {
         width: 64,
         height: 48,
@@ -45,7 +48,10 @@ fn pretraining_learns_depth_and_writes_a_loadable_encoder() {
         lines.push(l.to_string())
     })
     .unwrap();
-    assert!(lines.iter().any(|l| l.starts_with("step 150/150")), "{lines:?}");
+    assert!(
+        lines.iter().any(|l| l.starts_with("step 150/150")),
+        "{lines:?}"
+    );
     assert!(
         report.val_mse_end < 0.6 * report.val_label_variance,
         "held-out MSE {} against label variance {}",
@@ -59,19 +65,20 @@ fn pretraining_learns_depth_and_writes_a_loadable_encoder() {
     let json: serde_json::Value =
         serde_json::from_slice(&std::fs::read(dir.path().join("pretrain.json")).unwrap()).unwrap();
     assert_eq!(json["config"]["steps"], 150);
-    let loaded = load_dinov3(
-        &WeightSource::parse(dir.path().to_str().unwrap()),
-        &device,
-    )
-    .unwrap();
+    let loaded = load_dinov3(&WeightSource::parse(dir.path().to_str().unwrap()), &device).unwrap();
     let x = Tensor::<4>::from_data(
         TensorData::new(
-            (0..2 * 3 * 32 * 32).map(|i| ((i % 97) as f32 / 48.0) - 1.0).collect(),
+            (0..2 * 3 * 32 * 32)
+                .map(|i| ((i % 97) as f32 / 48.0) - 1.0)
+                .collect(),
             [2, 3, 32, 32],
         ),
         &device,
     );
     let a = encoder.forward(x.clone()).last_hidden_state.into_data();
     let b = loaded.forward(x).last_hidden_state.into_data();
-    assert_eq!(a.try_to_vec::<f32>().unwrap(), b.try_to_vec::<f32>().unwrap());
+    assert_eq!(
+        a.try_to_vec::<f32>().unwrap(),
+        b.try_to_vec::<f32>().unwrap()
+    );
 }

@@ -280,7 +280,7 @@ fn a_non_finite_gradient_norm_stops_before_the_update() {
     let mut t = fresh(&cfg, &device);
     let batch = src.batches(0, 0, 2).next().unwrap().unwrap();
     for bad in [f32::NAN, f32::INFINITY] {
-        let (_, mut grads) = t.micro_step(&batch, 0);
+        let (_, mut grads) = t.micro_step(&batch, 0).unwrap();
         let name = "decoder.layers.0.mlp.fc1.weight".to_string();
         let g = grads[&name].clone();
         grads.insert(name, g.clone() + bad);
@@ -318,7 +318,7 @@ fn a_frozen_encoder_has_no_gradients_and_stays_put() {
     cfg.optim.freeze_encoder = true;
     let mut t = fresh(&cfg, &device);
     let batch = src.batches(0, 0, 2).next().unwrap().unwrap();
-    let (_, grads) = t.micro_step(&batch, 0);
+    let (_, grads) = t.micro_step(&batch, 0).unwrap();
     assert!(!grads.is_empty());
     let enc: Vec<&String> = grads.keys().filter(|k| k.starts_with("encoder.")).collect();
     assert!(enc.is_empty(), "encoder gradients computed: {enc:?}");

@@ -155,6 +155,9 @@ fn run(args: Args) -> anyhow::Result<()> {
             Trainer::new(cfg.clone(), model, device.clone())
         }
     };
+    if let Some(known) = trainer.known_frames() {
+        loader.skip_known_frames(known)?;
+    }
     println!(
         "run {} on {:?}: {} training samples/epoch, batch {} (micro {}), {} epochs",
         run_dir.display(),
@@ -186,6 +189,22 @@ fn run(args: Args) -> anyhow::Result<()> {
         },
         &mut *progress,
     );
+    if let Some((s, bytes)) = trainer.feature_stats() {
+        println!(
+            "feature cache: {} frames encoded, {} answered from the cache, {} MiB held{}",
+            s.encoded,
+            s.hits,
+            bytes >> 20,
+            if s.not_kept > 0 {
+                format!(
+                    " ({} encoded again: train.feature_cache_bytes is full)",
+                    s.not_kept
+                )
+            } else {
+                String::new()
+            }
+        );
+    }
     vista::train::plot::loss_curve(&run_dir)?;
     match result {
         Ok(()) => {

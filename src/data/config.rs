@@ -143,6 +143,10 @@ pub struct SampleConfig {
     /// index time): each sample's frames and goal lie in one run of forward motion.
     pub cut_backwards: bool,
     pub bad_trajectory: BadTrajectoryPolicy,
+    /// Negative mining (GNM/ViNT's `negative_mining`): the chance that a sample's goal is a
+    /// random frame of another trajectory of the same dataset, labelled with distance
+    /// `max_goal` and no action. 0 (the default) keeps every goal on the sample's own path.
+    pub negative_prob: f64,
 }
 
 impl Default for SampleConfig {
@@ -159,6 +163,7 @@ impl Default for SampleConfig {
             min_mean_step: 0.02,
             cut_backwards: true,
             bad_trajectory: BadTrajectoryPolicy::Skip,
+            negative_prob: 0.0,
         }
     }
 }
@@ -329,6 +334,12 @@ impl SampleConfig {
             return Err(format!(
                 "min_step_size = {} must be > 0",
                 self.min_step_size
+            ));
+        }
+        if !(0.0..1.0).contains(&self.negative_prob) {
+            return Err(format!(
+                "negative_prob = {} must be in [0, 1)",
+                self.negative_prob
             ));
         }
         if !(self.min_mean_step.is_finite() && self.min_mean_step >= 0.0) {

@@ -22,7 +22,7 @@ use std::ops::Range;
 use std::path::{Path, PathBuf};
 use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
 use std::sync::mpsc::{sync_channel, Receiver};
-use std::sync::{Arc, Mutex};
+use std::sync::{Arc, Mutex, OnceLock};
 use std::thread::JoinHandle;
 use std::time::Instant;
 
@@ -135,6 +135,9 @@ pub struct Batch {
     pub positions: Vec<usize>,
     /// Whether each sample was flipped.
     pub flipped: Vec<bool>,
+    /// The image file of every frame, row by row: the k observations, then the goal (what a
+    /// frozen encoder's feature cache keys on, with `flipped`).
+    pub frames: Vec<PathBuf>,
     /// The epoch positions this batch covers, dropped samples included: resume at `span.end`.
     pub span: Range<usize>,
 }
@@ -198,7 +201,13 @@ struct Inner {
     /// Files found corrupt so far (each warned about once).
     corrupt: Mutex<BTreeSet<PathBuf>>,
     timers: Timers,
+    /// Frames (file, flipped) the consumer already holds in another form: not loaded.
+    known: OnceLock<KnownFrames>,
 }
+
+/// Answers whether the consumer already holds a frame (its file, mirrored or not), so the
+/// loader leaves that image out (zeros); e.g. a frozen encoder's feature cache.
+pub type KnownFrames = Arc<dyn Fn(&Path, bool) -> bool + Send + Sync>;
 
 /// The training (or test) data of one run: see the module doc.
 pub struct Loader {
@@ -340,6 +349,7 @@ impl Loader {
                 epoch_len,
                 corrupt: Mutex::new(BTreeSet::new()),
                 timers: Timers::default(),
+                known: OnceLock::new(),
                 config,
             }),
         })
@@ -383,6 +393,15 @@ impl Loader {
         let sample = inner.index.get(&inner.key(epoch, entry))?;
         let aug = inner.aug(epoch, position);
         Ok((aug.apply_labels(sample), aug))
+    }
+
+    /// From now on, leave out (as zeros) every image that `known` says the consumer holds
+    /// already. Once per loader; a second call is refused.
+    pub fn skip_known_frames(&self, known: KnownFrames) -> anyhow::Result<()> {
+        self.inner
+            .known
+            .set(known)
+            .map_err(|_| anyhow!("the loader already has a known-frames rule"))
     }
 
     /// Files found corrupt so far.
@@ -619,7 +638,11 @@ impl Inner {
             .iter()
             .chain(std::iter::once(&sample.goal_image));
         let slots = obs.chunks_exact_mut(plane).chain(std::iter::once(goal));
+        let known = self.known.get();
         for (j, (path, slot)) in paths.zip(slots).enumerate() {
+            if known.is_some_and(|k| k(path, aug.flip)) {
+                continue;
+            }
             if self.config.corrupt_image == CorruptPolicy::Skip
                 && self.corrupt.lock().unwrap().contains(path)
             {
@@ -732,6 +755,14 @@ impl Inner {
             keys: kept.iter().map(|(_, r)| r.key).collect(),
             positions: kept.iter().map(|(p, _)| *p).collect(),
             flipped: kept.iter().map(|(_, r)| r.flip).collect(),
+            frames: kept
+                .iter()
+                .flat_map(|(_, r)| {
+                    let s = &r.sample;
+                    s.obs_images.iter().chain(std::iter::once(&s.goal_image))
+                })
+                .cloned()
+                .collect(),
             span,
         };
         self.timers

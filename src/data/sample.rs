@@ -231,13 +231,15 @@ pub struct Anchor {
     pub end: u32,
 }
 
-/// A fully specified sample: trajectory (index into the index's list), t, s, g.
+/// A fully specified sample: trajectory (index into the index's list), t, s, g, and for a
+/// mined negative the (trajectory, frame) its goal image comes from instead.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize)]
 pub struct SampleKey {
     pub traj: usize,
     pub time: usize,
     pub spacing: usize,
     pub goal_offset: usize,
+    pub negative: Option<(usize, usize)>,
 }
 
 #[derive(Debug, Clone, PartialEq, thiserror::Error)]
@@ -460,12 +462,28 @@ impl SampleIndex {
         let hi = self.goal_limit(a.end as usize, time, spacing);
         let lo = self.cfg.min_goal.min(hi);
         let goal_offset = lo + rng.below((hi - lo + 1) as u64) as usize;
+        // Drawn after s and g, so a config without negatives draws exactly as before.
+        let negative = (self.cfg.negative_prob > 0.0 && rng.next_f64() < self.cfg.negative_prob)
+            .then(|| self.draw_negative(traj, &mut rng))
+            .flatten();
         SampleKey {
             traj,
             time,
             spacing,
             goal_offset,
+            negative,
         }
+    }
+
+    /// A random frame of another trajectory of `traj`'s dataset (None if it has no other).
+    fn draw_negative(&self, traj: usize, rng: &mut SplitMix64) -> Option<(usize, usize)> {
+        let d = self.trajs[traj].dataset;
+        let others: Vec<usize> = (0..self.trajs.len())
+            .filter(|&i| i != traj && self.trajs[i].dataset == d && !self.trajs[i].traj.is_empty())
+            .collect();
+        let &other = others.get(rng.below(others.len().max(1) as u64) as usize)?;
+        let frame = rng.below(self.trajs[other].traj.len() as u64) as usize;
+        Some((other, frame))
     }
 
     /// A permutation of 0..len() for `epoch` (Fisher–Yates on its own stream).
@@ -507,6 +525,7 @@ impl SampleIndex {
             time,
             spacing,
             goal_offset,
+            negative: None,
         })
     }
 
@@ -580,6 +599,23 @@ impl SampleIndex {
             phi,
             &self.cfg,
         );
+        // A mined negative: the goal image of another trajectory, at the largest distance and
+        // with no action to learn (GNM/ViNT's negative mining).
+        let (goal_image, distance, action_mask) = match key.negative {
+            Some((nt, nf)) => {
+                let other = self.trajs.get(nt).map(|t| &t.traj).filter(|t| nf < t.len());
+                let other = other.ok_or_else(|| {
+                    self.range_err(
+                        key.traj,
+                        "negative goal",
+                        nt,
+                        format!("no frame {nf} in trajectory #{nt}"),
+                    )
+                })?;
+                (other.image_path(nf), self.cfg.max_goal as f32, false)
+            }
+            None => (tr.image_path(l.goal_frame), l.distance, l.action_mask),
+        };
         Ok(Sample {
             dataset: name.clone(),
             traj: tr.name.clone(),
@@ -589,13 +625,13 @@ impl SampleIndex {
             goal_offset: key.goal_offset,
             goal_frame: l.goal_frame,
             obs_images: l.obs_frames.iter().map(|&f| tr.image_path(f)).collect(),
-            goal_image: tr.image_path(l.goal_frame),
+            goal_image,
             obs_frames: l.obs_frames,
             waypoints: l.waypoints,
             history: l.history,
             goal_position: l.goal_position,
-            distance: l.distance,
-            action_mask: l.action_mask,
+            distance,
+            action_mask,
             phi,
             phi_guarded,
             padded: l.padded,
@@ -617,6 +653,7 @@ impl SampleIndex {
             time,
             spacing,
             goal_offset,
+            negative: None,
         })
     }
 }

@@ -487,6 +487,7 @@ pub fn rows_for(
                     time: point.time,
                     spacing: s,
                     goal_offset: 1,
+                    negative: None,
                 })
                 .map_err(|e| anyhow::anyhow!("{e}"))?;
             if sample.padded {

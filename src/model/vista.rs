@@ -348,6 +348,11 @@ impl Vista {
                 .forward_with(images.inner(), coord_scale, None);
             (enc.patch_tokens().autodiff(), enc.grid)
         };
+        self.project(patches, enc_grid)
+    }
+
+    /// The projector over encoder patch tokens `[N, h·w, C]` on the encoder grid `enc_grid`.
+    pub fn project(&self, patches: Tensor<3>, enc_grid: (usize, usize)) -> FrameTokens {
         let grid = (enc_grid.0 / 2, enc_grid.1 / 2);
         let tokens = self.projector.forward(patches, enc_grid);
         FrameTokens { tokens, grid }

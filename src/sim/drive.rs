@@ -580,7 +580,10 @@ pub fn drive_recovery(
     rng: &mut SplitMix64,
 ) -> anyhow::Result<Vec<Pose>> {
     params.validate()?;
-    anyhow::ensure!(route.len() >= 8, "drive: the route is too short to recover onto");
+    anyhow::ensure!(
+        route.len() >= 8,
+        "drive: the route is too short to recover onto"
+    );
     let (ds, _) = smoothing(world, params);
     let mut last_err = None;
     for attempt in 0..12 {
@@ -698,8 +701,15 @@ mod tests {
         let mut starts = Vec::new();
         for seed in 0..6 {
             let mut rng = SplitMix64::new(seed);
-            let d = drive_recovery(&sc.world, &sc.drive, &sc.recording, (0.35, 0.6), 120, &mut rng)
-                .unwrap();
+            let d = drive_recovery(
+                &sc.world,
+                &sc.drive,
+                &sc.recording,
+                (0.35, 0.6),
+                120,
+                &mut rng,
+            )
+            .unwrap();
             assert!(d.len() > 20 && d.len() <= 120, "{} frames", d.len());
             for q in &d {
                 assert!(sc.world.clearance(q.x, q.y, 1.0) >= sc.drive.radius);
@@ -708,7 +718,10 @@ mod tests {
             // Back on the route (within 8 cm) by the last quarter of the drive.
             let tail = &d[d.len() * 3 / 4..];
             let worst = tail.iter().map(|q| off(q.x, q.y)).fold(0.0, f64::max);
-            assert!(worst < 0.08, "seed {seed}: still {worst:.3} m off at the end");
+            assert!(
+                worst < 0.08,
+                "seed {seed}: still {worst:.3} m off at the end"
+            );
         }
         // The starts are off the route by decimetres, not all at the same distance.
         let max = starts.iter().cloned().fold(0.0, f64::max);

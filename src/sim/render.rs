@@ -446,7 +446,10 @@ mod tests {
         }
         assert!(d[0] < 1.0 && d[7] < 1.0, "{d:?}");
         // Symmetric: the robot is on the corridor's centre line.
-        assert!((d[0] - d[7]).abs() < 1e-9 && (d[2] - d[5]).abs() < 1e-9, "{d:?}");
+        assert!(
+            (d[0] - d[7]).abs() < 1e-9 && (d[2] - d[5]).abs() < 1e-9,
+            "{d:?}"
+        );
     }
 
     #[test]

@@ -85,6 +85,10 @@ pub struct LoopSection {
     pub out_dir: PathBuf,
     /// Print a plain progress line every N steps when stdout is not a terminal.
     pub log_every: u64,
+    /// With `optim.freeze_encoder`: keep each frame's encoder tokens, up to this many bytes,
+    /// so a frame is encoded once per run instead of once per sample (`train::features`).
+    /// 0 = off. Needs no photometric augmentation (flip is fine).
+    pub feature_cache_bytes: usize,
 }
 
 impl Default for TrainConfig {
@@ -142,6 +146,7 @@ impl Default for LoopSection {
             eval_max_samples: None,
             out_dir: PathBuf::from("checkpoints"),
             log_every: 1,
+            feature_cache_bytes: 0,
         }
     }
 }
@@ -187,6 +192,28 @@ impl TrainConfig {
                 self.data.sample.context,
                 self.data.sample.horizon
             ));
+        }
+        if t.feature_cache_bytes > 0 {
+            let a = &self.data.loader.augment;
+            if !self.optim.freeze_encoder {
+                return Err(
+                    "train.feature_cache_bytes needs optim.freeze_encoder = true: a \
+                            trained encoder's features change every step"
+                        .into(),
+                );
+            }
+            for (on, name) in [
+                (a.color_jitter.enabled, "color_jitter"),
+                (a.blur.enabled, "blur"),
+                (a.coarse_dropout.enabled, "coarse_dropout"),
+            ] {
+                if on {
+                    return Err(format!(
+                        "train.feature_cache_bytes needs data.loader.augment.{name}.enabled = \
+                         false: it changes a frame's pixels per sample"
+                    ));
+                }
+            }
         }
         if self.data.loader.image_size != self.model.image_size {
             return Err(format!(
@@ -283,4 +310,5 @@ pub const RESUME_FREE_FIELDS: &[&str] = &[
     "data.loader.workers",
     "data.loader.prefetch_batches",
     "data.loader.cache_bytes",
+    "train.feature_cache_bytes",
 ];

@@ -3,10 +3,11 @@
 
 pub mod checkpoint;
 pub mod config;
+pub mod features;
 pub mod loss;
 pub mod optim;
-pub mod pretrain;
 pub mod plot;
+pub mod pretrain;
 pub mod progress;
 pub mod schedule;
 pub mod trainer;

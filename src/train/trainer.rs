@@ -15,6 +15,7 @@ use serde::{Deserialize, Serialize};
 
 use super::checkpoint::{self, Checkpoint, TrainState, META_TRAIN_CONFIG};
 use super::config::{diff_fields, FieldDiff, TrainConfig, RESUME_FREE_FIELDS};
+use super::features::{FeatureStats, FrameFeatures};
 use super::loss::{vista_loss, Labels, LossOutput};
 use super::optim::{
     accumulate, clip_to_norm, clip_value, global_norm, grads_by_name, scale, AdamW, GradMap,
@@ -140,6 +141,8 @@ pub struct Trainer {
     pub state: TrainState,
     device: Device,
     run_dir: PathBuf,
+    /// The frozen encoder's tokens per frame (`train.feature_cache_bytes`).
+    features: Option<std::sync::Arc<FrameFeatures>>,
 }
 
 impl Trainer {
@@ -157,6 +160,8 @@ impl Trainer {
                 best_val_loss: None,
                 val_loss: None,
             },
+            features: (config.train.feature_cache_bytes > 0)
+                .then(|| std::sync::Arc::new(FrameFeatures::new(config.train.feature_cache_bytes))),
             config,
             model,
             device,
@@ -301,6 +306,20 @@ impl Trainer {
         Ok((t, notes))
     }
 
+    /// The feature cache's counters (None without `train.feature_cache_bytes`).
+    pub fn feature_stats(&self) -> Option<(FeatureStats, usize)> {
+        self.features.as_ref().map(|f| (f.stats(), f.bytes()))
+    }
+
+    /// With the feature cache: the rule telling the loader which images it need not load
+    /// ([`Loader::skip_known_frames`]).
+    pub fn known_frames(&self) -> Option<crate::data::loader::KnownFrames> {
+        let f = self.features.clone()?;
+        Some(std::sync::Arc::new(move |p: &Path, flip| {
+            f.contains(p, flip)
+        }))
+    }
+
     pub fn run_dir(&self) -> &Path {
         &self.run_dir
     }
@@ -358,7 +377,7 @@ impl Trainer {
 
     /// One micro-batch's forward and backward; returns its losses and gradients. A frozen
     /// encoder runs outside the autodiff graph, so no backward pass goes through it.
-    pub fn micro_step(&self, batch: &Batch, micro: usize) -> (LossOutput, GradMap) {
+    pub fn micro_step(&self, batch: &Batch, micro: usize) -> anyhow::Result<(LossOutput, GradMap)> {
         let step = self.state.step;
         let seed = self.config.seed;
         // Dropout draws from Burn's device RNG: seed it per (step, micro-batch).
@@ -373,13 +392,26 @@ impl Trainer {
             .use_action_history
             .then(|| batch.history.clone());
         let train_encoder = !self.config.optim.freeze_encoder;
-        let out = self.model.forward_with(
-            batch.obs.clone(),
-            batch.goal.clone(),
-            history,
-            scale,
-            train_encoder,
-        );
+        let out = match &self.features {
+            Some(features) => {
+                let (patches, enc_grid) = features.patch_tokens(&self.model, batch)?;
+                let frames = self.model.project(patches, enc_grid);
+                let [_, t, d] = frames.tokens.dims();
+                let [b, k, ..] = batch.obs.dims();
+                self.model.decode(
+                    frames.tokens.reshape([b, k + 1, t, d]),
+                    frames.grid,
+                    history,
+                )
+            }
+            None => self.model.forward_with(
+                batch.obs.clone(),
+                batch.goal.clone(),
+                history,
+                scale,
+                train_encoder,
+            ),
+        };
         let labels = Labels {
             action: batch.action.clone(),
             distance: batch.distance.clone(),
@@ -387,7 +419,7 @@ impl Trainer {
         };
         let loss = vista_loss(&out, &labels, &self.config.loss);
         let g = loss.total.backward();
-        (loss, grads_by_name(&self.model, &g))
+        Ok((loss, grads_by_name(&self.model, &g)))
     }
 
     /// Trains until `train.epochs` (or `max_steps`), checkpointing at epoch ends and every
@@ -441,7 +473,7 @@ impl Trainer {
                 let mut labelled = 0usize;
                 for (i, b) in micro.iter().enumerate() {
                     labelled += mask_count(&b.action_mask);
-                    let (loss, g) = self.micro_step(b, i);
+                    let (loss, g) = self.micro_step(b, i)?;
                     let w = b.len() as f64 / n as f64;
                     let mut g = g;
                     scale(&mut g, w);

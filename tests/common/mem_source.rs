@@ -72,6 +72,7 @@ impl BatchSource for MemSource {
                 keys: vec![],
                 positions: idx.clone(),
                 flipped: vec![false; b],
+                frames: vec![],
                 span: s..s + b,
             })
         }))

@@ -327,9 +327,18 @@ fn sim_specs() -> (Vec<DatasetSpec>, Camera) {
         ..s
     };
     let specs = vec![
-        recovering(spec("sim_slow", Worlds::Routes(50), route(0.15, 8.0), 50), 240),
-        recovering(spec("sim_mid", Worlds::Routes(50), route(0.3, 8.0), 50), 240),
-        recovering(spec("sim_fast", Worlds::Routes(50), route(0.7, 4.0), 50), 240),
+        recovering(
+            spec("sim_slow", Worlds::Routes(50), route(0.15, 8.0), 50),
+            240,
+        ),
+        recovering(
+            spec("sim_mid", Worlds::Routes(50), route(0.3, 8.0), 50),
+            240,
+        ),
+        recovering(
+            spec("sim_fast", Worlds::Routes(50), route(0.7, 4.0), 50),
+            240,
+        ),
         spec("sim_wander", Worlds::Generated(25), wander, 50),
     ];
     (specs, Camera::demo())

@@ -1,0 +1,177 @@
+//! Training with a frozen encoder's feature cache (`train.feature_cache_bytes`): the same losses
+//! and gradients as encoding every frame every time, frames encoded once, and the settings it
+//! cannot honour refused.
+
+use burn::tensor::Device;
+use vista::data::augment::AugmentConfig;
+use vista::data::loader::{Batch, Loader, LoaderConfig};
+use vista::data::synth::{run, Preset, SynthArgs};
+use vista::data::{DataConfig, SampleConfig, SampleIndex, Split};
+use vista::model::vista::VistaConfig;
+use vista::train::config::TrainConfig;
+use vista::train::trainer::Trainer;
+
+fn config(feature_cache_bytes: usize) -> TrainConfig {
+    let mut c = TrainConfig {
+        run_name: "t".into(),
+        seed: 3,
+        model: VistaConfig::tiny(32),
+        ..Default::default()
+    };
+    // The cache encodes at RoPE scale 1, as evaluation does; so must the reference here.
+    c.model.encoder.pos_embed_rescale = None;
+    c.data.loader.image_size = [32, 32];
+    c.optim.freeze_encoder = true;
+    c.train.feature_cache_bytes = feature_cache_bytes;
+    c.train.eval = false;
+    c
+}
+
+fn loader(dir: &std::path::Path) -> Loader {
+    let data = DataConfig::from_file(&dir.join("data_config.toml")).unwrap();
+    let (index, _) =
+        SampleIndex::build(dir, &data, &SampleConfig::default(), Split::Train).unwrap();
+    let mut augment = AugmentConfig::none();
+    augment.flip.enabled = true;
+    let cfg = LoaderConfig {
+        image_size: [32, 32],
+        max_samples_per_epoch: Some(8),
+        augment,
+        ..LoaderConfig::default()
+    };
+    Loader::new(index, &data, cfg, 7, Device::flex().autodiff()).unwrap()
+}
+
+fn batches(loader: &Loader) -> Vec<Batch> {
+    loader
+        .batches(0, 0, 4)
+        .collect::<anyhow::Result<Vec<_>>>()
+        .unwrap()
+}
+
+/// Bytes of `n` stored frames: T·C f32 each (2×2 patches of the tiny encoder's width).
+fn stored_bytes(t: &Trainer, n: u64) -> usize {
+    let c = t.config.model.encoder.hidden_size;
+    n as usize * 4 * c * 4
+}
+
+fn values(t: &burn::tensor::Tensor<1>) -> Vec<f32> {
+    t.to_data().try_into_vec_as::<f32>().unwrap()
+}
+
+#[test]
+fn cached_features_train_exactly_as_the_frozen_encoder_does() {
+    let dir = tempfile::tempdir().unwrap();
+    run(&SynthArgs::new(dir.path(), Preset::Tiny)).unwrap();
+    let originals = batches(&loader(dir.path()));
+    let batches = &originals;
+    assert_eq!(batches.len(), 2);
+    assert!(
+        batches.iter().any(|b| b.flipped.iter().any(|&f| f)),
+        "no flipped sample to key on"
+    );
+    let device = Device::flex();
+    let trainer = |bytes| {
+        let cfg = config(bytes);
+        Trainer::new(
+            cfg.clone(),
+            Trainer::init_model(&cfg, &device),
+            device.clone(),
+        )
+    };
+    // Encoding every time; caching everything; a store too small to keep any frame.
+    let plain = trainer(0);
+    let cached = trainer(64 << 20);
+    let full = trainer(1);
+    let frames: usize = batches.iter().map(|b| b.frames.len()).sum();
+    assert_eq!(frames, 8 * 6, "k = 5 observations and a goal per sample");
+    for pass in 0..2 {
+        for b in batches {
+            let (want_loss, want) = plain.micro_step(b, 0).unwrap();
+            for t in [&cached, &full] {
+                let (loss, got) = t.micro_step(b, 0).unwrap();
+                let (a, e) = (
+                    values(&loss.total.clone().reshape([1]))[0],
+                    values(&want_loss.total.clone().reshape([1]))[0],
+                );
+                assert!((a - e).abs() <= 1e-5 * e.abs().max(1.0), "loss {a} vs {e}");
+                assert_eq!(
+                    got.keys().collect::<Vec<_>>(),
+                    want.keys().collect::<Vec<_>>()
+                );
+                for (name, g) in &got {
+                    let (g, w) = (values(g), values(&want[name]));
+                    let scale = w.iter().fold(1e-6f32, |m, v| m.max(v.abs()));
+                    let worst = g
+                        .iter()
+                        .zip(&w)
+                        .fold(0f32, |m, (a, b)| m.max((a - b).abs()));
+                    assert!(
+                        worst <= 1e-4 * scale,
+                        "pass {pass}: {name} differs by {worst} (max |g| {scale})"
+                    );
+                }
+            }
+        }
+        let (s, bytes) = cached.feature_stats().unwrap();
+        let keys = |b: &Batch| -> std::collections::BTreeSet<_> {
+            b.frames
+                .iter()
+                .enumerate()
+                .map(|(i, p)| (p.clone(), b.flipped[i / 6]))
+                .collect()
+        };
+        let distinct = batches
+            .iter()
+            .fold(std::collections::BTreeSet::new(), |mut a, b| {
+                a.extend(keys(b));
+                a
+            });
+        // Every (file, flip) is encoded once, on the first pass; the rest are hits.
+        assert_eq!(s.encoded as usize, distinct.len(), "pass {pass}: {s:?}");
+        assert_eq!(s.hits as usize, (pass + 1) * frames - distinct.len());
+        assert_eq!(bytes, stored_bytes(&cached, s.encoded));
+        // Too small a store encodes each batch's distinct frames every time and keeps none.
+        let (f, none) = full.feature_stats().unwrap();
+        let per_pass: usize = batches.iter().map(|b| keys(b).len()).sum();
+        assert_eq!(none, 0, "a 1-byte store keeps nothing");
+        assert_eq!(f.encoded as usize, (pass + 1) * per_pass, "{f:?}");
+        assert_eq!(f.not_kept, f.encoded);
+    }
+    // A loader told what the cache holds loads none of these images, and the step is the same.
+    let skipping = loader(dir.path());
+    skipping
+        .skip_known_frames(cached.known_frames().unwrap())
+        .unwrap();
+    let decoded = skipping.stats().cache.misses;
+    for (b, original) in self::batches(&skipping).iter().zip(batches) {
+        assert!(values(&b.obs.clone().flatten::<1>(0, 4))
+            .iter()
+            .all(|&v| v == 0.0));
+        let (a, _) = cached.micro_step(b, 0).unwrap();
+        let (e, _) = plain.micro_step(original, 0).unwrap();
+        let (a, e) = (
+            values(&a.total.reshape([1]))[0],
+            values(&e.total.reshape([1]))[0],
+        );
+        assert!((a - e).abs() <= 1e-5 * e.abs().max(1.0), "loss {a} vs {e}");
+    }
+    assert_eq!(
+        skipping.stats().cache.misses,
+        decoded,
+        "no image was decoded"
+    );
+}
+
+#[test]
+fn the_feature_cache_is_refused_where_features_change_per_sample() {
+    let mut c = config(1 << 20);
+    assert!(c.validate().is_ok());
+    c.optim.freeze_encoder = false;
+    let e = c.validate().unwrap_err();
+    assert!(e.contains("optim.freeze_encoder"), "{e}");
+    let mut c = config(1 << 20);
+    c.data.loader.augment.color_jitter.enabled = true;
+    let e = c.validate().unwrap_err();
+    assert!(e.contains("augment.color_jitter"), "{e}");
+}
