@@ -42,3 +42,52 @@ pub fn peak_rss_mb() -> Option<f64> {
     let kb: f64 = line.split_whitespace().nth(1)?.parse().ok()?;
     Some(kb / 1024.0)
 }
+
+/// The PyTorch reference's timings (`tools/vista_reference.py bench`), when a Python with torch
+/// is named in `VISTA_TORCH_PY`; None (with the reason printed) otherwise.
+pub fn torch_reference() -> Option<serde_json::Value> {
+    let py = std::env::var("VISTA_TORCH_PY").ok()?;
+    let script = concat!(env!("CARGO_MANIFEST_DIR"), "/tools/vista_reference.py");
+    let iters = std::env::var("VISTA_BENCH_ITERS").unwrap_or_else(|_| "5".into());
+    let out = match std::process::Command::new(&py)
+        .args([script, "bench", &iters])
+        .output()
+    {
+        Ok(o) if o.status.success() => o,
+        Ok(o) => {
+            println!(
+                "PyTorch reference failed ({}): {}",
+                o.status,
+                String::from_utf8_lossy(&o.stderr)
+                    .lines()
+                    .last()
+                    .unwrap_or("")
+            );
+            return None;
+        }
+        Err(e) => {
+            println!("PyTorch reference: cannot run {py}: {e}");
+            return None;
+        }
+    };
+    let text = String::from_utf8_lossy(&out.stdout);
+    match text
+        .lines()
+        .last()
+        .map(serde_json::from_str::<serde_json::Value>)
+    {
+        Some(Ok(v)) => Some(v),
+        _ => {
+            println!("PyTorch reference: no JSON line in its output");
+            None
+        }
+    }
+}
+
+/// "x.xx×" of ours against the reference, or n/a.
+pub fn ratio(ours: f64, reference: Option<f64>) -> String {
+    match reference {
+        Some(r) if r > 0.0 => format!("{:.2}×", ours / r),
+        _ => "n/a".into(),
+    }
+}

@@ -1,17 +1,28 @@
-//! The paper-size VISTA model (≈42M parameters): one training step (forward, backward, global
-//! clipping, AdamW update) at batch 2, and inference at batch 5.
+//! The paper-size VISTA model (≈42M parameters): one training step of the trainer (forward,
+//! backward, global clipping, AdamW update; rows split over the cores as `vista-train` does)
+//! at batch 2, and inference at batch 5 (rows split likewise). With `VISTA_TORCH_PY` naming a
+//! Python with torch and transformers, the PyTorch reference runs the same shapes
+//! (`tools/vista_reference.py bench`) and the ratio is printed. `VISTA_THREADS=1` measures one
+//! thread; `VISTA_BENCH_ONLY=infer|train` runs one case.
 
 mod common;
 
 use burn::tensor::{Distribution, Tensor};
+use vista::data::loader::Batch;
 use vista::model::vista::VistaConfig;
-use vista::train::loss::{vista_loss, Labels, LossConfig};
-use vista::train::optim::{clip_global_norm, grads_by_name, AdamW, AdamWConfig};
+use vista::train::config::TrainConfig;
+use vista::train::trainer::Trainer;
 
 fn main() {
     let cfg = VistaConfig::default();
     let only = std::env::var("VISTA_BENCH_ONLY").unwrap_or_default();
+    let torch = common::torch_reference();
+    let reference = |key: &str| torch.as_ref().and_then(|v| v[key].as_f64());
+    if let Some(v) = &torch {
+        println!("PyTorch reference: {v}");
+    }
     for (name, device) in common::backends() {
+        let threads = vista::backend::compute_threads(&device);
         let [h, w] = cfg.image_size;
         let (k, l) = (cfg.context, cfg.horizon);
         let inputs = |b: usize, device: &burn::tensor::Device| {
@@ -24,36 +35,54 @@ fn main() {
         if only.is_empty() || only == "infer" {
             let model = cfg.init(&device);
             let (obs, goal, hist) = inputs(5, &device);
-            common::time(&format!("VISTA inference batch 5 [{name}]"), 1, 5, || {
-                let out = model.forward(obs.clone(), goal.clone(), Some(hist.clone()), 1.0);
+            let label = format!("VISTA inference batch 5 [{name}, {threads} threads]");
+            let (med, _) = common::time(&label, 1, 5, || {
+                let out =
+                    model.forward_sharded(obs.clone(), goal.clone(), Some(hist.clone()), threads);
                 let _ = out.action.into_data();
             });
+            let r = reference("infer_b5_s");
+            println!(
+                "inference batch 5 [{name}]: {med:.3} s, PyTorch {}, ratio {}",
+                r.map_or("n/a".into(), |r| format!("{r:.3} s")),
+                common::ratio(med, r)
+            );
         }
         if only.is_empty() || only == "train" {
+            let mut tc = TrainConfig {
+                model: cfg.clone(),
+                ..TrainConfig::default()
+            };
+            tc.train.batch_size = 2;
+            tc.train.micro_batch_size = 2;
             let ad = device.clone().autodiff();
-            let mut model = cfg.init(&ad);
-            let mut opt = AdamW::new(AdamWConfig::default());
-            let (obs, goal, hist) = inputs(2, &ad);
-            let labels = Labels {
+            let mut trainer = Trainer::new(tc.clone(), Trainer::init_model(&tc, &ad), ad.clone());
+            let (obs, goal, history) = inputs(2, &ad);
+            let batch = Batch {
+                obs,
+                goal,
+                history,
                 action: Tensor::random([2, l, 4], Distribution::Normal(0.0, 1.0), &ad),
                 distance: Tensor::random([2], Distribution::Uniform(0.0, 10.0), &ad),
-                mask: Tensor::ones([2], &ad),
+                action_mask: Tensor::ones([2], &ad),
+                datasets: vec!["bench".into(); 2],
+                keys: vec![],
+                positions: vec![0, 1],
+                flipped: vec![false; 2],
+                frames: vec![],
+                span: 0..2,
             };
-            common::time(&format!("VISTA train step batch 2 [{name}]"), 1, 5, || {
-                let out = model.forward(obs.clone(), goal.clone(), Some(hist.clone()), 1.0);
-                let loss = vista_loss(&out, &labels, &LossConfig::default());
-                let g = loss.total.backward();
-                let mut grads = grads_by_name(&model, &g);
-                clip_global_norm(&mut grads, 1.0);
-                let lr = |n: &str| {
-                    Some(if n.starts_with("encoder.") {
-                        3e-5
-                    } else {
-                        3e-4
-                    })
-                };
-                model = opt.step(model.clone(), &grads, &lr);
+            let label = format!("VISTA train step batch 2 [{name}, {threads} threads]");
+            let (med, _) = common::time(&label, 1, 5, || {
+                let (_, grads) = trainer.micro_step(&batch, 0).expect("step");
+                trainer.apply_gradients(grads, 1000).expect("update");
             });
+            let r = reference("train_b2_s");
+            println!(
+                "training step batch 2 [{name}]: {med:.3} s, PyTorch {}, ratio {}",
+                r.map_or("n/a".into(), |r| format!("{r:.3} s")),
+                common::ratio(med, r)
+            );
             if let Some(mb) = common::peak_rss_mb() {
                 println!("peak RSS after training steps [{name}]: {mb:.0} MB");
             }

@@ -24,11 +24,30 @@ pub fn tune_allocator() {
     }
 }
 
+/// Threads to spread independent work of one step over (rows of a batch, shards of a
+/// training batch) on `device`: 1 on a GPU, else `VISTA_THREADS` when set, else every core.
+/// See [`crate::model::vista::sharded`] for why this is ours and not Burn's.
+pub fn compute_threads(device: &Device) -> usize {
+    let plain = device.clone().inner();
+    #[allow(deprecated)]
+    let cpu = plain == Device::flex() || plain == Device::ndarray();
+    if !cpu {
+        return 1;
+    }
+    if let Some(n) = std::env::var("VISTA_THREADS")
+        .ok()
+        .and_then(|v| v.parse::<usize>().ok())
+    {
+        return n.max(1);
+    }
+    std::thread::available_parallelism().map_or(1, |n| n.get())
+}
+
 /// The compute backends a user can pick with `--backend`.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default, serde::Serialize, serde::Deserialize)]
 #[serde(rename_all = "lowercase")]
 pub enum Backend {
-    /// Burn's pure-Rust CPU backend (SIMD + rayon); the default.
+    /// Burn's pure-Rust CPU backend (SIMD; one thread per op, see [`compute_threads`]).
     #[default]
     Flex,
     /// The older ndarray CPU backend.

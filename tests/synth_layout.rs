@@ -166,8 +166,9 @@ fn sim_preset_drives_many_worlds_and_scenario_routes() {
         "{seeds:?}"
     );
     assert_eq!(seeds.iter().collect::<BTreeSet<_>>().len(), 3);
-    // traj_0000 and traj_0003 drive route world 0 (a sharp turn) from its start, after
-    // standing still there for 1–4 s (8–32 frames at 8 Hz): a deployed robot starts from rest.
+    // traj_0000 drives route world 0 (a sharp turn) from its start, after standing still
+    // there for 1–4 s (8–32 frames at 8 Hz): a deployed robot starts from rest. (traj_0003,
+    // past the 3 worlds' recordings, is world 0's recovery drive: `drive_recovery`'s tests.)
     assert_eq!(slow.start_wait_s, (1.0, 4.0));
     let cfg = ScenarioConfig {
         drive: slow.drive.clone(),
@@ -175,7 +176,7 @@ fn sim_preset_drives_many_worlds_and_scenario_routes() {
         ..ScenarioConfig::default()
     };
     let sc = Scenario::with_config(DatasetSpec::route_kind(0), seeds[0], &cfg).unwrap();
-    for t in ["traj_0000", "traj_0003"] {
+    for t in ["traj_0000"] {
         let traj =
             vista::data::trajectory::Trajectory::load(&root.join("sim_slow").join(t)).unwrap();
         assert_eq!(traj.len(), 40, "{t}: the route is cut at --frames");

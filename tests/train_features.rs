@@ -20,6 +20,8 @@ fn config(feature_cache_bytes: usize) -> TrainConfig {
     };
     // The cache encodes at RoPE scale 1, as evaluation does; so must the reference here.
     c.model.encoder.pos_embed_rescale = None;
+    // Dropout masks of shards drawn on parallel threads differ run to run (Trainer::micro_step).
+    c.model.dropout = 0.0;
     c.data.loader.image_size = [32, 32];
     c.optim.freeze_encoder = true;
     c.train.feature_cache_bytes = feature_cache_bytes;

@@ -29,6 +29,8 @@ fn config(out: &std::path::Path) -> TrainConfig {
     c.train.eval = false;
     c.train.out_dir = out.to_path_buf();
     c.optim.schedule.warmup_epochs = 1.0;
+    // Dropout masks are reproducible on one thread only (Trainer::micro_step).
+    c.train.threads = 1;
     c
 }
 
@@ -396,4 +398,51 @@ fn eval_action_loss_is_over_labelled_samples_and_absent_when_all_are_masked() {
         (None, None, 0)
     );
     assert!(none.loss.is_finite() && none.distance_loss > 0.0);
+}
+
+/// Rows split over threads (data parallel within the step) give the one-thread losses and
+/// gradients, up to float summation order.
+#[test]
+fn a_step_split_over_threads_matches_the_one_thread_step() {
+    let _rng = BURN_RNG.lock().unwrap_or_else(|e| e.into_inner());
+    let dir = tempfile::tempdir().unwrap();
+    let device = Device::flex();
+    let src = MemSource::new(6, &device);
+    let batch = src.batches(0, 0, 5).next().unwrap().unwrap();
+    let mut cfg = config(dir.path());
+    cfg.model.dropout = 0.0;
+    let run = |threads| {
+        let mut c = cfg.clone();
+        c.train.threads = threads;
+        fresh(&c, &device).micro_step(&batch, 0).unwrap()
+    };
+    let (one_loss, one) = run(1);
+    for threads in [2, 3] {
+        let (loss, grads) = run(threads);
+        let (a, e) = (
+            loss.total.into_scalar::<f32>(),
+            one_loss.total.clone().into_scalar::<f32>(),
+        );
+        assert!(
+            (a - e).abs() <= 1e-5 * e.abs().max(1.0),
+            "{threads} threads: {a} vs {e}"
+        );
+        assert_eq!(
+            grads.keys().collect::<Vec<_>>(),
+            one.keys().collect::<Vec<_>>()
+        );
+        for (name, g) in &grads {
+            let g = g.to_data().try_into_vec_as::<f32>().unwrap();
+            let w = one[name].to_data().try_into_vec_as::<f32>().unwrap();
+            let scale = w.iter().fold(1e-6f32, |m, v| m.max(v.abs()));
+            let worst = g
+                .iter()
+                .zip(&w)
+                .fold(0f32, |m, (a, b)| m.max((a - b).abs()));
+            assert!(
+                worst <= 1e-4 * scale,
+                "{threads} threads: {name} off by {worst}"
+            );
+        }
+    }
 }

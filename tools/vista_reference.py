@@ -9,6 +9,11 @@ Usage (from the repository root):
         loads an exported state dict (e.g. written by the Rust side) into this reference model, runs
         the inputs stored in <io.safetensors> and prints the max abs diff to every stored output.
         The config defaults to config.json beside the model file, else beside the io file.
+    python tools/vista_reference.py bench [iters]
+        times the paper-size model (ViT-S/16 at 192x192, decoder 6 x 512) as `cargo bench --bench
+        model` does: inference at batch 5 (no_grad) and one AdamW training step at batch 2
+        (encoder at 0.1x lr, global-norm clipping 1.0), eager fp32 with threads = cores; prints one
+        JSON line {"infer_b5_s", "train_b2_s", ...} of medians (benches/common.rs reads it).
 
 Deterministic (fixed seeds, CPU, float32, eager attention). Generated with torch 2.15.0,
 transformers 5.27.1, numpy 2.4.6 (the versions used are written into io.safetensors' metadata).
@@ -392,10 +397,98 @@ def check_export(model_path, io_path, cfg_path=None, quiet=False):
     return worst
 
 
+FULL_CFG = dict(
+    TINY_CFG,
+    image_size=[192, 192],
+    d_model=512,
+    num_heads=8,
+    num_layers=6,
+    ff_mult=4,
+    action_hidden=256,
+    head_hidden=256,
+)
+FULL_ENC = dict(
+    hidden_size=384,
+    num_hidden_layers=12,
+    num_attention_heads=6,
+    intermediate_size=1536,
+    patch_size=16,
+    num_register_tokens=4,
+    rope_theta=100.0,
+    layer_norm_eps=1e-5,
+    layerscale_value=1.0,
+    query_bias=True,
+    key_bias=False,
+    value_bias=True,
+    proj_bias=True,
+    mlp_bias=True,
+    hidden_act="gelu",
+)
+
+
+def bench(iters=5):
+    import time
+
+    torch.use_deterministic_algorithms(False)
+    threads = os.cpu_count() or 1
+    torch.set_num_threads(threads)
+    cfg = FULL_CFG
+    model = build(cfg, FULL_ENC)
+
+    def inputs(b):
+        g = torch.Generator().manual_seed(b)
+        k, l = cfg["context_size"], cfg["len_traj_pred"]
+        hh, ww = cfg["image_size"]
+        return (
+            torch.randn(b, k, 3, hh, ww, generator=g),
+            torch.randn(b, 3, hh, ww, generator=g),
+            torch.randn(b, k - 1, 4, generator=g),
+            torch.randn(b, l, 4, generator=g),
+            10 * torch.rand(b, generator=g),
+            torch.ones(b),
+        )
+
+    def median(f):
+        f()  # warm-up, as benches/common.rs::time
+        t = []
+        for _ in range(iters):
+            s = time.perf_counter()
+            f()
+            t.append(time.perf_counter() - s)
+        return sorted(t)[len(t) // 2]
+
+    obs, goal, hist, _, _, _ = inputs(5)
+    model.eval()
+
+    def infer():
+        with torch.no_grad():
+            model(obs, goal, hist)
+
+    infer_s = median(infer)
+    model.train()
+    obs2, goal2, hist2, act2, dist2, mask2 = inputs(2)
+    enc = [p for n, p in model.named_parameters() if n.startswith("encoder.")]
+    rest = [p for n, p in model.named_parameters() if not n.startswith("encoder.")]
+    opt = torch.optim.AdamW([{"params": enc, "lr": 3e-5}, {"params": rest, "lr": 3e-4}], weight_decay=0.01)
+
+    def train():
+        opt.zero_grad(set_to_none=True)
+        action, dist, _ = model(obs2, goal2, hist2)
+        losses(cfg, action, dist, act2, dist2, mask2)["loss_total"].backward()
+        torch.nn.utils.clip_grad_norm_(model.parameters(), 1.0)
+        opt.step()
+
+    train_s = median(train)
+    print(json.dumps({"infer_b5_s": infer_s, "train_b2_s": train_s, "threads": threads, "iters": iters,
+                      "torch": torch.__version__}))
+
+
 def main():
     torch.use_deterministic_algorithms(True)
     torch.set_num_threads(1)
-    if len(sys.argv) >= 2 and sys.argv[1] == "check-export":
+    if len(sys.argv) >= 2 and sys.argv[1] == "bench":
+        bench(int(sys.argv[2]) if len(sys.argv) > 2 else 5)
+    elif len(sys.argv) >= 2 and sys.argv[1] == "check-export":
         if len(sys.argv) not in (4, 5):
             sys.exit(__doc__)
         check_export(*sys.argv[2:])

@@ -147,6 +147,38 @@ impl Batch {
         self.datasets.len()
     }
 
+    /// Rows `r` of the batch as a batch of their own (a training shard). `span` is kept: it
+    /// is where the whole batch resumes.
+    pub fn rows(&self, r: Range<usize>) -> Batch {
+        fn rows_of<const D: usize>(t: &Tensor<D>, r: &Range<usize>) -> Tensor<D> {
+            let dims = t.dims();
+            let mut ranges: [Range<usize>; D] = std::array::from_fn(|i| 0..dims[i]);
+            ranges[0] = r.clone();
+            t.clone().slice(ranges)
+        }
+        let per_row = self.frames.len().checked_div(self.len()).unwrap_or(0);
+        Batch {
+            obs: rows_of(&self.obs, &r),
+            goal: rows_of(&self.goal, &r),
+            history: rows_of(&self.history, &r),
+            action: rows_of(&self.action, &r),
+            distance: rows_of(&self.distance, &r),
+            action_mask: rows_of(&self.action_mask, &r),
+            datasets: self.datasets[r.clone()].to_vec(),
+            keys: self
+                .keys
+                .get(r.clone())
+                .map_or_else(Vec::new, |k| k.to_vec()),
+            positions: self.positions[r.clone()].to_vec(),
+            flipped: self.flipped[r.clone()].to_vec(),
+            frames: self
+                .frames
+                .get(r.start * per_row..r.end * per_row)
+                .map_or_else(Vec::new, |f| f.to_vec()),
+            span: self.span.clone(),
+        }
+    }
+
     pub fn is_empty(&self) -> bool {
         self.datasets.is_empty()
     }

@@ -438,6 +438,50 @@ impl Vista {
         }
     }
 
+    /// [`Self::decode`] with the batch split into up to `shards` contiguous row ranges, each
+    /// decoded on its own thread (see [`sharded`]). Rows are independent, so the outputs are the
+    /// one-thread outputs.
+    pub fn decode_sharded(
+        &self,
+        frames: Tensor<4>,
+        grid: (usize, usize),
+        history: Option<Tensor<3>>,
+        shards: usize,
+    ) -> VistaOutput {
+        let [b, f, t, d] = frames.dims();
+        sharded(b, shards, |r| {
+            let h = history.as_ref().map(|h| {
+                let [_, nh, c] = h.dims();
+                h.clone().slice([r.clone(), 0..nh, 0..c])
+            });
+            self.decode(frames.clone().slice([r, 0..f, 0..t, 0..d]), grid, h)
+        })
+    }
+
+    /// [`Self::forward`] (evaluation: RoPE scale 1) sharded over rows like
+    /// [`Self::decode_sharded`].
+    pub fn forward_sharded(
+        &self,
+        obs: Tensor<5>,
+        goal: Tensor<4>,
+        history: Option<Tensor<3>>,
+        shards: usize,
+    ) -> VistaOutput {
+        let [b, k, c, h, w] = obs.dims();
+        sharded(b, shards, |r| {
+            let hist = history.as_ref().map(|x| {
+                let [_, nh, a] = x.dims();
+                x.clone().slice([r.clone(), 0..nh, 0..a])
+            });
+            self.forward(
+                obs.clone().slice([r.clone(), 0..k, 0..c, 0..h, 0..w]),
+                goal.clone().slice([r, 0..c, 0..h, 0..w]),
+                hist,
+                1.0,
+            )
+        })
+    }
+
     /// xy deltas → cumulative positions; (cos, sin) → unit vectors (x / max(‖x‖, 1e-12), as
     /// `F.normalize`). The clamp is on ‖x‖² so that an exactly zero (cos, sin) output has a zero
     /// gradient through the norm, as in PyTorch, rather than NaN from sqrt'(0).
@@ -458,6 +502,45 @@ impl Vista {
 
     pub fn horizon(&self) -> usize {
         self.horizon
+    }
+}
+
+/// Runs `part` over up to `shards` contiguous row ranges of a batch of `b` rows, on scoped
+/// threads, and stacks the outputs in row order.
+///
+/// Why threads and not Burn's own: burn-flex is built without its `rayon` feature, so each op
+/// runs on the calling thread. With that feature on, its per-op parallelism (gemm's internal
+/// threads, parallel element-wise loops) measured no faster on this machine's two cores: the
+/// cached navigation step went from 0.75 s on one thread to 0.77 s on two, and to 1.0–1.15 s
+/// on one. Independent rows are coarse enough to keep both cores busy.
+pub fn sharded(
+    b: usize,
+    shards: usize,
+    part: impl Fn(std::ops::Range<usize>) -> VistaOutput + Sync,
+) -> VistaOutput {
+    let shards = shards.clamp(1, b.max(1));
+    if shards == 1 {
+        return part(0..b);
+    }
+    let ranges: Vec<_> = (0..shards)
+        .map(|i| i * b / shards..(i + 1) * b / shards)
+        .collect();
+    let outs: Vec<VistaOutput> = std::thread::scope(|s| {
+        let part = &part;
+        let handles: Vec<_> = ranges
+            .into_iter()
+            .map(|r| s.spawn(move || part(r)))
+            .collect();
+        handles
+            .into_iter()
+            .map(|h| h.join().unwrap_or_else(|e| std::panic::resume_unwind(e)))
+            .collect()
+    });
+    let (distance, action): (Vec<_>, Vec<_>) =
+        outs.into_iter().map(|o| (o.distance, o.action)).unzip();
+    VistaOutput {
+        distance: Tensor::cat(distance, 0),
+        action: Tensor::cat(action, 0),
     }
 }
 

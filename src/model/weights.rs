@@ -239,6 +239,19 @@ pub fn collect<M: Module>(module: &M) -> BTreeMap<String, HostTensor> {
     out
 }
 
+/// Initializes every lazily initialized parameter now. Burn draws a parameter's initial value
+/// on first use, separately in each copy made before that (`valid()`, `train()`), so a module
+/// copied for another thread must be initialized first or the copies differ.
+pub fn initialize<M: Module>(module: &M) {
+    struct Init;
+    impl ModuleVisitor for Init {
+        fn visit_float<const D: usize>(&mut self, param: &Param<Tensor<D>>) {
+            let _ = param.val();
+        }
+    }
+    module.visit(&mut Init);
+}
+
 /// Gradients of the module's parameters under their PyTorch names and layout (parameters
 /// without a gradient are absent).
 pub fn collect_grads<M: Module>(

@@ -28,6 +28,8 @@ pub struct VistaPredictor {
     cache: FeatureCache,
     mode: FeatureMode,
     naive_stats: CacheStats,
+    /// Threads the candidates' decoder batch is split over ([`Vista::decode_sharded`]).
+    threads: usize,
 }
 
 impl VistaPredictor {
@@ -56,6 +58,7 @@ impl VistaPredictor {
             check_image(img, image_size).map_err(|e| e.context(format!("map node {i}")))?;
         }
         Ok(Self {
+            threads: crate::backend::compute_threads(&device),
             model,
             device,
             image_size,
@@ -68,6 +71,13 @@ impl VistaPredictor {
 
     pub fn with_mode(mut self, mode: FeatureMode) -> Self {
         self.mode = mode;
+        self
+    }
+
+    /// Split each step's candidates over `threads` threads (default
+    /// [`crate::backend::compute_threads`]); 1 decodes them as one batch.
+    pub fn with_threads(mut self, threads: usize) -> Self {
+        self.threads = threads.max(1);
         self
     }
 
@@ -192,7 +202,10 @@ impl VistaPredictor {
         let goals = goals.reshape([b, 1, t, d]);
         let tokens = Tensor::cat(vec![obs, goals], 1); // [B, k + 1, T, d]
         debug_assert_eq!(tokens.dims(), [b, k + 1, t, d]);
-        Ok(self.model.decode(tokens, grid, self.history(context, b)))
+        let history = self.history(context, b);
+        Ok(self
+            .model
+            .decode_sharded(tokens, grid, history, self.threads))
     }
 
     fn predict_naive(&mut self, context: &Context, candidates: &[usize]) -> Result<VistaOutput> {
@@ -208,7 +221,8 @@ impl VistaPredictor {
         self.naive_stats.encoder_calls += 1;
         self.naive_stats.frames_encoded += b * k;
         self.naive_stats.nodes_encoded += b;
-        Ok(self.model.forward(obs, goal, self.history(context, b), 1.0))
+        let history = self.history(context, b);
+        Ok(self.model.forward_sharded(obs, goal, history, self.threads))
     }
 }
 

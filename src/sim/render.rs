@@ -437,17 +437,21 @@ mod tests {
             yaw: 0.0,
         };
         let cam = Camera::demo();
-        let d = column_depths(&world, pose, &cam, 8);
-        assert_eq!(d.len(), 8);
-        // The two middle columns look almost straight along the 0.5 m corridor, over 3 m to the
-        // end wall; the outer ones hit the side walls 0.25 m away within a metre.
-        for k in [3, 4] {
-            assert!((d[k] - 3.0).abs() < 1e-9, "column {k}: {}", d[k]);
+        // The demo camera spans ±45° (w = 2f): a column centred within atan(0.25 / 3) of the
+        // axis reaches the end wall, so 16 columns put the middle two there.
+        let d = column_depths(&world, pose, &cam, 16);
+        assert_eq!(d.len(), 16);
+        // The two middle columns look along the 0.5 m corridor to the end wall 3 m ahead (the
+        // perpendicular depth); the outer ones hit the side walls 0.25 m away within a metre.
+        for k in [7, 8] {
+            assert!((d[k] - 3.0).abs() < 1e-9, "column {k}: {d:?}");
         }
-        assert!(d[0] < 1.0 && d[7] < 1.0, "{d:?}");
+        // Columns 6 and 9 (centre 3/32 w off axis) hit the side walls at 0.25 / 0.1875 m.
+        assert!((d[6] - 0.25 / 0.1875).abs() < 1e-9, "{d:?}");
+        assert!(d[0] < 1.0 && d[15] < 1.0, "{d:?}");
         // Symmetric: the robot is on the corridor's centre line.
         assert!(
-            (d[0] - d[7]).abs() < 1e-9 && (d[2] - d[5]).abs() < 1e-9,
+            (d[0] - d[15]).abs() < 1e-9 && (d[2] - d[13]).abs() < 1e-9,
             "{d:?}"
         );
     }

@@ -89,6 +89,10 @@ pub struct LoopSection {
     /// so a frame is encoded once per run instead of once per sample (`train::features`).
     /// 0 = off. Needs no photometric augmentation (flip is fine).
     pub feature_cache_bytes: usize,
+    /// Threads a micro-batch's rows are split over on a CPU (data parallel within the step;
+    /// see `Trainer::micro_step`). 0 = [`crate::backend::compute_threads`] (every core, or
+    /// `VISTA_THREADS`); 1 = one thread, which also makes dropout reproducible.
+    pub threads: usize,
 }
 
 impl Default for TrainConfig {
@@ -147,6 +151,7 @@ impl Default for LoopSection {
             out_dir: PathBuf::from("checkpoints"),
             log_every: 1,
             feature_cache_bytes: 0,
+            threads: 0,
         }
     }
 }
@@ -311,4 +316,5 @@ pub const RESUME_FREE_FIELDS: &[&str] = &[
     "data.loader.prefetch_batches",
     "data.loader.cache_bytes",
     "train.feature_cache_bytes",
+    "train.threads",
 ];

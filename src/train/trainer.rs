@@ -143,6 +143,8 @@ pub struct Trainer {
     run_dir: PathBuf,
     /// The frozen encoder's tokens per frame (`train.feature_cache_bytes`).
     features: Option<std::sync::Arc<FrameFeatures>>,
+    /// Shards per micro-batch (`train.threads`, resolved).
+    threads: usize,
 }
 
 impl Trainer {
@@ -150,6 +152,8 @@ impl Trainer {
     /// by the caller through `model`), empty optimizer.
     pub fn new(config: TrainConfig, model: Vista, device: Device) -> Self {
         let run_dir = config.run_dir();
+        // Shards copy the model (`micro_step`): its lazy parameters must exist before.
+        weights::initialize(&model);
         Self {
             optimizer: AdamW::new(config.optim.adamw),
             state: TrainState {
@@ -159,6 +163,10 @@ impl Trainer {
                 seed: config.seed,
                 best_val_loss: None,
                 val_loss: None,
+            },
+            threads: match config.train.threads {
+                0 => crate::backend::compute_threads(&device),
+                n => n,
             },
             features: (config.train.feature_cache_bytes > 0)
                 .then(|| std::sync::Arc::new(FrameFeatures::new(config.train.feature_cache_bytes))),
@@ -377,6 +385,13 @@ impl Trainer {
 
     /// One micro-batch's forward and backward; returns its losses and gradients. A frozen
     /// encoder runs outside the autodiff graph, so no backward pass goes through it.
+    ///
+    /// On a CPU the rows are split over `train.threads` threads (data parallel: each shard's
+    /// forward and backward on its own thread, losses and gradients summed), because Burn's
+    /// CPU ops each run on one thread ([`crate::model::vista::sharded`]). Rows are independent
+    /// and the sum's order is fixed, so the result does not depend on timing, except for
+    /// dropout: its masks come from Burn's one device RNG, which the shards then draw from in
+    /// whatever order they run.
     pub fn micro_step(&self, batch: &Batch, micro: usize) -> anyhow::Result<(LossOutput, GradMap)> {
         let step = self.state.step;
         let seed = self.config.seed;
@@ -386,6 +401,72 @@ impl Trainer {
         ));
         let mut rng = SplitMix64::derive(seed, &[0x0_2095, step, micro as u64]);
         let scale = Dinov3::draw_rope_scale(self.config.model.encoder.pos_embed_rescale, &mut rng);
+        let n = batch.len();
+        let shards = self.threads.clamp(1, n.max(1));
+        if shards == 1 {
+            return self.shard_step(&self.model, batch, scale, (1.0, 1.0));
+        }
+        // Each shard's share of the batch's loss: the distance term is a mean over rows, the
+        // action term a masked sum over the whole batch's (mask count + 0.01 n) (`vista_loss`),
+        // so the shards' weighted losses and gradients add up to the whole batch's.
+        let mask: Vec<f32> = batch
+            .action_mask
+            .to_data()
+            .try_into_vec_as::<f32>()
+            .map_err(|e| anyhow::anyhow!("reading the action mask: {e:?}"))?;
+        let denom = |r: &std::ops::Range<usize>| {
+            mask[r.clone()].iter().map(|&m| m as f64).sum::<f64>() + 0.01 * r.len() as f64
+        };
+        let whole = denom(&(0..n));
+        let ranges: Vec<_> = (0..shards)
+            .map(|i| i * n / shards..(i + 1) * n / shards)
+            .collect();
+        let parts: Vec<anyhow::Result<(LossOutput, GradMap)>> = std::thread::scope(|s| {
+            let handles: Vec<_> = ranges
+                .into_iter()
+                .map(|r| {
+                    let w = (denom(&r) / whole, r.len() as f64 / n as f64);
+                    let part = batch.rows(r);
+                    s.spawn(move || {
+                        // A model of its own: fresh autodiff leaves over the same weights, so
+                        // the shards' graphs never meet.
+                        let model = self.model.valid().train();
+                        self.shard_step(&model, &part, scale, w)
+                    })
+                })
+                .collect();
+            handles
+                .into_iter()
+                .map(|h| h.join().unwrap_or_else(|e| std::panic::resume_unwind(e)))
+                .collect()
+        });
+        let mut grads = GradMap::new();
+        let mut loss: Option<LossOutput> = None;
+        for part in parts {
+            let (l, g) = part?;
+            accumulate(&mut grads, g);
+            loss = Some(match loss {
+                None => l,
+                Some(a) => LossOutput {
+                    total: a.total + l.total,
+                    action: a.action + l.action,
+                    distance: a.distance + l.distance,
+                    cos_sim: a.cos_sim + l.cos_sim,
+                    multi_cos_sim: a.multi_cos_sim + l.multi_cos_sim,
+                },
+            });
+        }
+        Ok((loss.expect("at least one shard"), grads))
+    }
+
+    /// Forward and backward of `model` (the trainer's, or a shard's copy) on `batch`.
+    fn shard_step(
+        &self,
+        model: &Vista,
+        batch: &Batch,
+        scale: f64,
+        (action_w, distance_w): (f64, f64),
+    ) -> anyhow::Result<(LossOutput, GradMap)> {
         let history = self
             .config
             .model
@@ -394,17 +475,17 @@ impl Trainer {
         let train_encoder = !self.config.optim.freeze_encoder;
         let out = match &self.features {
             Some(features) => {
-                let (patches, enc_grid) = features.patch_tokens(&self.model, batch)?;
-                let frames = self.model.project(patches, enc_grid);
+                let (patches, enc_grid) = features.patch_tokens(model, batch)?;
+                let frames = model.project(patches, enc_grid);
                 let [_, t, d] = frames.tokens.dims();
                 let [b, k, ..] = batch.obs.dims();
-                self.model.decode(
+                model.decode(
                     frames.tokens.reshape([b, k + 1, t, d]),
                     frames.grid,
                     history,
                 )
             }
-            None => self.model.forward_with(
+            None => model.forward_with(
                 batch.obs.clone(),
                 batch.goal.clone(),
                 history,
@@ -417,9 +498,20 @@ impl Trainer {
             distance: batch.distance.clone(),
             mask: batch.action_mask.clone(),
         };
-        let loss = vista_loss(&out, &labels, &self.config.loss);
+        let mut loss = vista_loss(&out, &labels, &self.config.loss);
+        if (action_w, distance_w) != (1.0, 1.0) {
+            let c = &self.config.loss;
+            loss = LossOutput {
+                total: loss.action.clone() * (c.lambda * action_w)
+                    + loss.distance.clone() * (c.mu * (1.0 - c.lambda) * distance_w),
+                action: loss.action * action_w,
+                distance: loss.distance * distance_w,
+                cos_sim: loss.cos_sim * action_w,
+                multi_cos_sim: loss.multi_cos_sim * action_w,
+            };
+        }
         let g = loss.total.backward();
-        Ok((loss, grads_by_name(&self.model, &g)))
+        Ok((loss, grads_by_name(model, &g)))
     }
 
     /// Trains until `train.epochs` (or `max_steps`), checkpointing at epoch ends and every
