@@ -73,10 +73,18 @@ fn main() {
                 span: 0..2,
             };
             let label = format!("VISTA train step batch 2 [{name}, {threads} threads]");
+            let mut update_s = Vec::new();
             let (med, _) = common::time(&label, 1, 5, || {
                 let (_, grads) = trainer.micro_step(&batch, 0).expect("step");
+                let t = std::time::Instant::now();
                 trainer.apply_gradients(grads, 1000).expect("update");
+                update_s.push(t.elapsed().as_secs_f64());
             });
+            update_s.sort_by(f64::total_cmp);
+            println!(
+                "  of which clipping + AdamW update: median {:.3} s",
+                update_s[update_s.len() / 2]
+            );
             let r = reference("train_b2_s");
             println!(
                 "training step batch 2 [{name}]: {med:.3} s, PyTorch {}, ratio {}",

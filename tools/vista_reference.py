@@ -130,9 +130,10 @@ class TwoLayer(nn.Module):
 
 
 class Attention(nn.Module):
-    def __init__(self, d, nh):
+    def __init__(self, d, nh, p=0.0):
         super().__init__()
         self.nh = nh
+        self.p = p  # dropout on the attention weights (train mode only)
         self.q_proj = nn.Linear(d, d)
         self.k_proj = nn.Linear(d, d)
         self.v_proj = nn.Linear(d, d)
@@ -145,31 +146,37 @@ class Attention(nn.Module):
         q = torch.cat((rope2d(q[:, :, :n_img], rows, cols, theta), q[:, :, n_img:]), dim=2)
         k = torch.cat((rope2d(k[:, :, :n_img], rows, cols, theta), k[:, :, n_img:]), dim=2)
         a = torch.softmax(torch.matmul(q, k.transpose(-1, -2)) * hd ** -0.5, dim=-1)
+        a = F.dropout(a, self.p, self.training)
         o = torch.matmul(a, v).transpose(1, 2).reshape(b, s, d)
         return self.o_proj(o)
 
 
 class Mlp(nn.Module):
-    def __init__(self, d, ff):
+    def __init__(self, d, ff, p=0.0):
         super().__init__()
         self.fc1 = nn.Linear(d, ff)
         self.fc2 = nn.Linear(ff, d)
+        self.p = p
 
     def forward(self, x):
-        return self.fc2(F.gelu(self.fc1(x)))
+        return self.fc2(F.dropout(F.gelu(self.fc1(x)), self.p, self.training))
 
 
 class DecoderLayer(nn.Module):
-    def __init__(self, d, nh, ff, eps):
+    """Dropout p (0 in the fixtures; the Rust default 0.1 in `bench`) where the Rust decoder has
+    it: on the attention weights, after attention, inside and after the feed-forward."""
+
+    def __init__(self, d, nh, ff, eps, p=0.0):
         super().__init__()
         self.norm1 = nn.LayerNorm(d, eps=eps)
-        self.attention = Attention(d, nh)
+        self.attention = Attention(d, nh, p)
         self.norm2 = nn.LayerNorm(d, eps=eps)
-        self.mlp = Mlp(d, ff)
+        self.mlp = Mlp(d, ff, p)
+        self.p = p
 
     def forward(self, x, n_img, rows, cols, theta):
-        x = x + self.attention(self.norm1(x), n_img, rows, cols, theta)
-        return x + self.mlp(self.norm2(x))
+        x = x + F.dropout(self.attention(self.norm1(x), n_img, rows, cols, theta), self.p, self.training)
+        return x + F.dropout(self.mlp(self.norm2(x)), self.p, self.training)
 
 
 class Decoder(nn.Module):
@@ -178,7 +185,8 @@ class Decoder(nn.Module):
         d = cfg["d_model"]
         self.temporal_embedding = nn.Embedding(cfg["context_size"] + 1, d)
         self.layers = nn.ModuleList(
-            DecoderLayer(d, cfg["num_heads"], cfg["ff_mult"] * d, cfg["layer_norm_eps"]) for _ in range(cfg["num_layers"])
+            DecoderLayer(d, cfg["num_heads"], cfg["ff_mult"] * d, cfg["layer_norm_eps"], cfg.get("dropout", 0.0))
+            for _ in range(cfg["num_layers"])
         )
 
 
@@ -406,6 +414,7 @@ FULL_CFG = dict(
     ff_mult=4,
     action_hidden=256,
     head_hidden=256,
+    dropout=0.1,  # VistaConfig::default()
 )
 FULL_ENC = dict(
     hidden_size=384,

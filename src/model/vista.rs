@@ -351,6 +351,29 @@ impl Vista {
         self.project(patches, enc_grid)
     }
 
+    /// [`Self::encode_frames`] at RoPE scale 1 (evaluation) with the images split over up to
+    /// `shards` threads, as [`sharded`] does for whole rows.
+    pub fn encode_frames_sharded(&self, images: Tensor<4>, shards: usize) -> FrameTokens {
+        use rayon::prelude::*;
+        let [n, c, h, w] = images.dims();
+        let shards = shards.clamp(1, n.max(1));
+        if shards == 1 {
+            return self.encode_frames(images, 1.0);
+        }
+        let parts: Vec<FrameTokens> = (0..shards)
+            .into_par_iter()
+            .map(|i| {
+                let r = i * n / shards..(i + 1) * n / shards;
+                self.encode_frames(images.clone().slice([r, 0..c, 0..h, 0..w]), 1.0)
+            })
+            .collect();
+        let grid = parts[0].grid;
+        FrameTokens {
+            tokens: Tensor::cat(parts.into_iter().map(|p| p.tokens).collect(), 0),
+            grid,
+        }
+    }
+
     /// The projector over encoder patch tokens `[N, h·w, C]` on the encoder grid `enc_grid`.
     pub fn project(&self, patches: Tensor<3>, enc_grid: (usize, usize)) -> FrameTokens {
         let grid = (enc_grid.0 / 2, enc_grid.1 / 2);

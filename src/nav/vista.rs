@@ -114,6 +114,7 @@ impl VistaPredictor {
 
     fn ensure(&mut self, keys: &[Key], frames: &[(u64, &Arc<[f32]>)]) -> Result<()> {
         let (model, map, device, size) = (&self.model, &self.map, &self.device, self.image_size);
+        let threads = self.threads;
         self.cache.ensure(keys, |missing| {
             let images: Vec<&[f32]> = missing
                 .iter()
@@ -127,7 +128,7 @@ impl VistaPredictor {
                 })
                 .collect::<Result<_>>()?;
             let batch = image_batch(&images, size, device);
-            Ok(model.encode_frames(batch, 1.0))
+            Ok(model.encode_frames_sharded(batch, threads))
         })
     }
 

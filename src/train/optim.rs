@@ -9,6 +9,7 @@ use std::collections::BTreeMap;
 
 use burn::module::{Module, ModuleMapper, ModuleVisitor, Param};
 use burn::tensor::{Gradients, Tensor};
+use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
 
 use crate::model::weights::HostTensor;
@@ -171,14 +172,73 @@ impl AdamW {
         let c = self.config;
         let bc1 = 1.0 - c.beta1.powi(t);
         let bc2 = 1.0 - c.beta2.powi(t);
-        struct Map<'a> {
+        // 1. The parameters to update, flattened, with their learning rates.
+        struct Collect<'a> {
             path: Path,
             grads: &'a GradMap,
             lr: &'a dyn LrFor,
-            state: &'a mut BTreeMap<String, Moments>,
-            c: AdamWConfig,
-            bc1: f64,
-            bc2: f64,
+            out: Vec<(String, Tensor<1>, f64)>,
+        }
+        impl ModuleVisitor for Collect<'_> {
+            fn enter_module(&mut self, name: &str, _c: &str) {
+                self.path.0.push(name.into());
+            }
+            fn exit_module(&mut self, _n: &str, _c: &str) {
+                self.path.0.pop();
+            }
+            fn visit_float<const D: usize>(&mut self, param: &Param<Tensor<D>>) {
+                let name = self.path.name();
+                if let (true, Some(lr)) = (self.grads.contains_key(&name), self.lr.lr_for(&name)) {
+                    let p = param.val().inner();
+                    let n = p.shape().num_elements();
+                    self.out.push((name, p.reshape([n]), lr));
+                }
+            }
+        }
+        let mut collect = Collect {
+            path: Path::default(),
+            grads,
+            lr,
+            out: Vec::new(),
+        };
+        module.visit(&mut collect);
+        // 2. The updates, spread over the cores: a dozen element-wise passes over every
+        // parameter, each op on one thread in Burn's CPU backends (10 % of a paper-size
+        // training step on one thread).
+        let jobs: Vec<_> = collect
+            .out
+            .into_iter()
+            .map(|(name, p, lr)| {
+                let mo = self.state.remove(&name);
+                (name, p, lr, mo)
+            })
+            .collect();
+        let updated: BTreeMap<String, Tensor<1>> = jobs
+            .into_par_iter()
+            .map(|(name, p, lr, mo)| {
+                let g = grads[&name].clone();
+                let mo = mo.unwrap_or_else(|| Moments {
+                    m: g.zeros_like(),
+                    v: g.zeros_like(),
+                });
+                let m = mo.m * c.beta1 + g.clone() * (1.0 - c.beta1);
+                let v = mo.v * c.beta2 + g.square() * (1.0 - c.beta2);
+                let denom = (v.clone().sqrt() / bc2.sqrt()) + c.eps;
+                let update = (m.clone() / denom) * (lr / bc1);
+                let new = p * (1.0 - lr * c.weight_decay) - update;
+                (name, new, Moments { m, v })
+            })
+            .collect::<Vec<_>>()
+            .into_iter()
+            .map(|(name, new, mo)| {
+                self.state.insert(name.clone(), mo);
+                (name, new)
+            })
+            .collect();
+        // 3. The new values into the module.
+        struct Map<'a> {
+            path: Path,
+            updated: &'a BTreeMap<String, Tensor<1>>,
         }
         impl ModuleMapper for Map<'_> {
             fn enter_module(&mut self, name: &str, _c: &str) {
@@ -188,42 +248,20 @@ impl AdamW {
                 self.path.0.pop();
             }
             fn map_float<const D: usize>(&mut self, param: Param<Tensor<D>>) -> Param<Tensor<D>> {
-                let name = self.path.name();
-                let (Some(g), Some(lr)) = (self.grads.get(&name), self.lr.lr_for(&name)) else {
+                let Some(new) = self.updated.get(&self.path.name()) else {
                     return param;
                 };
-                let c = self.c;
-                let (bc1, bc2) = (self.bc1, self.bc2);
-                let g = g.clone();
-                let mo = self.state.remove(&name).unwrap_or_else(|| Moments {
-                    m: g.zeros_like(),
-                    v: g.zeros_like(),
-                });
-                let m = mo.m * c.beta1 + g.clone() * (1.0 - c.beta1);
-                let v = mo.v * c.beta2 + g.square() * (1.0 - c.beta2);
-                let denom = (v.clone().sqrt() / bc2.sqrt()) + c.eps;
-                let update = (m.clone() / denom) * (lr / bc1);
-                self.state.insert(name, Moments { m, v });
                 param.map(|p| {
                     let shape = p.shape();
                     let grad = p.is_require_grad();
-                    let inner = p.inner();
-                    let n = shape.num_elements();
-                    let flat = inner.reshape([n]) * (1.0 - lr * c.weight_decay) - update;
-                    Tensor::from_inner(flat.reshape(shape)).set_require_grad(grad)
+                    Tensor::from_inner(new.clone().reshape(shape)).set_require_grad(grad)
                 })
             }
         }
-        let mut mapper = Map {
+        module.map(&mut Map {
             path: Path::default(),
-            grads,
-            lr,
-            state: &mut self.state,
-            c,
-            bc1,
-            bc2,
-        };
-        module.map(&mut mapper)
+            updated: &updated,
+        })
     }
 
     /// The moments as host tensors (`<name>.exp_avg`, `<name>.exp_avg_sq`), for the resume state.

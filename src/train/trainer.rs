@@ -421,25 +421,18 @@ impl Trainer {
         let ranges: Vec<_> = (0..shards)
             .map(|i| i * n / shards..(i + 1) * n / shards)
             .collect();
-        let parts: Vec<anyhow::Result<(LossOutput, GradMap)>> = std::thread::scope(|s| {
-            let handles: Vec<_> = ranges
-                .into_iter()
-                .map(|r| {
-                    let w = (denom(&r) / whole, r.len() as f64 / n as f64);
-                    let part = batch.rows(r);
-                    s.spawn(move || {
-                        // A model of its own: fresh autodiff leaves over the same weights, so
-                        // the shards' graphs never meet.
-                        let model = self.model.valid().train();
-                        self.shard_step(&model, &part, scale, w)
-                    })
-                })
-                .collect();
-            handles
-                .into_iter()
-                .map(|h| h.join().unwrap_or_else(|e| std::panic::resume_unwind(e)))
-                .collect()
-        });
+        use rayon::prelude::*;
+        let parts: Vec<anyhow::Result<(LossOutput, GradMap)>> = ranges
+            .into_par_iter()
+            .map(|r| {
+                let w = (denom(&r) / whole, r.len() as f64 / n as f64);
+                let part = batch.rows(r);
+                // A model of its own: fresh autodiff leaves over the same weights, so the
+                // shards' graphs never meet.
+                let model = self.model.valid().train();
+                self.shard_step(&model, &part, scale, w)
+            })
+            .collect();
         let mut grads = GradMap::new();
         let mut loss: Option<LossOutput> = None;
         for part in parts {
