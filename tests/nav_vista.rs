@@ -265,6 +265,47 @@ fn navigation_cached_matches_naive() {
     }
 }
 
+/// Candidates split over threads (and the encoder's images too) predict what one thread does,
+/// in both modes: rows are independent.
+#[test]
+fn threads_give_the_one_thread_predictions() {
+    let (cfg, model, device) = setup();
+    let nodes = map(7);
+    let ctx = Context {
+        frames: (0..cfg.context)
+            .map(|i| Frame {
+                id: i as u64,
+                image: image(i as u64),
+            })
+            .collect(),
+        history: vista::nav::action_history(&(0..cfg.context).map(pose).collect::<Vec<_>>(), 0.1),
+    };
+    for mode in [FeatureMode::Cached, FeatureMode::Naive] {
+        let run = |threads| {
+            VistaPredictor::new(model.clone(), &cfg, nodes.clone(), device.clone())
+                .unwrap()
+                .with_mode(mode)
+                .with_threads(threads)
+                .predict(&ctx, &[1, 2, 3, 4, 5])
+                .unwrap()
+        };
+        let one = run(1);
+        for threads in [2, 3, 8] {
+            for (p, q) in run(threads).iter().zip(&one) {
+                assert!(
+                    (p.distance - q.distance).abs() <= 1e-5,
+                    "{mode:?} {threads}"
+                );
+                for (a, b) in p.waypoints.iter().zip(&q.waypoints) {
+                    for (x, y) in a.iter().zip(b) {
+                        assert!((x - y).abs() <= 1e-5, "{mode:?} {threads}");
+                    }
+                }
+            }
+        }
+    }
+}
+
 #[test]
 fn bad_images_are_errors() {
     let (cfg, model, device) = setup();
