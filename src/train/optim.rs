@@ -107,24 +107,38 @@ pub fn grads_by_name<M: Module>(module: &M, grads: &Gradients) -> GradMap {
 
 /// Adds `more` into `acc` (gradient accumulation over micro-batches).
 pub fn accumulate(acc: &mut GradMap, more: GradMap) {
-    for (k, g) in more {
-        match acc.remove(&k) {
-            Some(a) => acc.insert(k, a + g),
-            None => acc.insert(k, g),
-        };
-    }
+    // On all cores: one element-wise pass per parameter, each op on one thread in Burn's CPU
+    // backends (as the AdamW update).
+    let pairs: Vec<_> = more
+        .into_iter()
+        .map(|(k, g)| {
+            let a = acc.remove(&k);
+            (k, g, a)
+        })
+        .collect();
+    let sums: Vec<(String, Tensor<1>)> = pairs
+        .into_par_iter()
+        .map(|(k, g, a)| match a {
+            Some(a) => (k, a + g),
+            None => (k, g),
+        })
+        .collect();
+    acc.extend(sums);
 }
 
 /// Scales every gradient (e.g. 1/micro-batches after accumulation).
 pub fn scale(grads: &mut GradMap, factor: f64) {
-    for g in grads.values_mut() {
-        *g = g.clone() * factor;
-    }
+    grads
+        .par_iter_mut()
+        .for_each(|(_, g)| *g = g.clone() * factor);
 }
 
 /// Global L2 norm over all gradients (one host sync).
 pub fn global_norm(grads: &GradMap) -> f64 {
-    let parts: Vec<Tensor<1>> = grads.values().map(|g| g.clone().square().sum()).collect();
+    let parts: Vec<Tensor<1>> = grads
+        .par_iter()
+        .map(|(_, g)| g.clone().square().sum())
+        .collect();
     if parts.is_empty() {
         return 0.0;
     }
