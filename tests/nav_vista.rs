@@ -46,6 +46,16 @@ fn pose(f: usize) -> Pose2 {
     }
 }
 
+/// Camera frames `from .. from + k`, each image seeded by its id.
+fn frames(from: usize, k: usize) -> Vec<Frame> {
+    (from..from + k)
+        .map(|i| Frame {
+            id: i as u64,
+            image: image(i as u64),
+        })
+        .collect()
+}
+
 fn max_diff(a: &[Prediction], b: &[Prediction]) -> f32 {
     assert_eq!(a.len(), b.len());
     let mut m = 0.0f32;
@@ -147,14 +157,7 @@ fn cached_equals_uncached_forward() {
         .with_mode(FeatureMode::Naive);
 
     // A sliding context: one new frame per step.
-    let frames_at = |step: usize| -> Vec<Frame> {
-        (step..step + k)
-            .map(|i| Frame {
-                id: i as u64,
-                image: image(i as u64),
-            })
-            .collect()
-    };
+    let frames_at = |step: usize| frames(step, k);
     let history_at = |step: usize| {
         vista::nav::action_history(&(step..step + k).map(pose).collect::<Vec<_>>(), 0.1)
     };
@@ -272,12 +275,7 @@ fn threads_give_the_one_thread_predictions() {
     let (cfg, model, device) = setup();
     let nodes = map(7);
     let ctx = Context {
-        frames: (0..cfg.context)
-            .map(|i| Frame {
-                id: i as u64,
-                image: image(i as u64),
-            })
-            .collect(),
+        frames: frames(0, cfg.context),
         history: vista::nav::action_history(&(0..cfg.context).map(pose).collect::<Vec<_>>(), 0.1),
     };
     for mode in [FeatureMode::Cached, FeatureMode::Naive] {
@@ -338,12 +336,7 @@ fn bad_images_are_errors() {
     let (cfg, model, device) = setup();
     let mut pred = VistaPredictor::new(model, &cfg, map(3), device).unwrap();
     let ctx = Context {
-        frames: (0..cfg.context)
-            .map(|i| Frame {
-                id: i as u64,
-                image: image(i as u64),
-            })
-            .collect(),
+        frames: frames(0, cfg.context),
         history: vec![[0.0, 0.0, 1.0, 0.0]; cfg.context - 1],
     };
     assert!(pred.predict(&ctx, &[0, 3]).is_err());

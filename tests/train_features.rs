@@ -2,7 +2,10 @@
 //! and gradients as encoding every frame every time, frames encoded once, and the settings it
 //! cannot honour refused.
 
+mod common;
+
 use burn::tensor::Device;
+use common::assert_same_step;
 use vista::data::augment::AugmentConfig;
 use vista::data::loader::{Batch, Loader, LoaderConfig};
 use vista::data::synth::{run, Preset, SynthArgs};
@@ -89,30 +92,10 @@ fn cached_features_train_exactly_as_the_frozen_encoder_does() {
     assert_eq!(frames, 8 * 6, "k = 5 observations and a goal per sample");
     for pass in 0..2 {
         for b in batches {
-            let (want_loss, want) = plain.micro_step(b, 0).unwrap();
+            let want = plain.micro_step(b, 0).unwrap();
             for t in [&cached, &full] {
-                let (loss, got) = t.micro_step(b, 0).unwrap();
-                let (a, e) = (
-                    values(&loss.total.clone().reshape([1]))[0],
-                    values(&want_loss.total.clone().reshape([1]))[0],
-                );
-                assert!((a - e).abs() <= 1e-5 * e.abs().max(1.0), "loss {a} vs {e}");
-                assert_eq!(
-                    got.keys().collect::<Vec<_>>(),
-                    want.keys().collect::<Vec<_>>()
-                );
-                for (name, g) in &got {
-                    let (g, w) = (values(g), values(&want[name]));
-                    let scale = w.iter().fold(1e-6f32, |m, v| m.max(v.abs()));
-                    let worst = g
-                        .iter()
-                        .zip(&w)
-                        .fold(0f32, |m, (a, b)| m.max((a - b).abs()));
-                    assert!(
-                        worst <= 1e-4 * scale,
-                        "pass {pass}: {name} differs by {worst} (max |g| {scale})"
-                    );
-                }
+                let got = t.micro_step(b, 0).unwrap();
+                assert_same_step(&format!("pass {pass}"), &got, &want);
             }
         }
         let (s, bytes) = cached.feature_stats().unwrap();

@@ -416,33 +416,8 @@ fn a_step_split_over_threads_matches_the_one_thread_step() {
         c.train.threads = threads;
         fresh(&c, &device).micro_step(&batch, 0).unwrap()
     };
-    let (one_loss, one) = run(1);
+    let one = run(1);
     for threads in [2, 3] {
-        let (loss, grads) = run(threads);
-        let (a, e) = (
-            loss.total.into_scalar::<f32>(),
-            one_loss.total.clone().into_scalar::<f32>(),
-        );
-        assert!(
-            (a - e).abs() <= 1e-5 * e.abs().max(1.0),
-            "{threads} threads: {a} vs {e}"
-        );
-        assert_eq!(
-            grads.keys().collect::<Vec<_>>(),
-            one.keys().collect::<Vec<_>>()
-        );
-        for (name, g) in &grads {
-            let g = g.to_data().try_into_vec_as::<f32>().unwrap();
-            let w = one[name].to_data().try_into_vec_as::<f32>().unwrap();
-            let scale = w.iter().fold(1e-6f32, |m, v| m.max(v.abs()));
-            let worst = g
-                .iter()
-                .zip(&w)
-                .fold(0f32, |m, (a, b)| m.max((a - b).abs()));
-            assert!(
-                worst <= 1e-4 * scale,
-                "{threads} threads: {name} off by {worst}"
-            );
-        }
+        common::assert_same_step(&format!("{threads} threads"), &run(threads), &one);
     }
 }

@@ -46,7 +46,7 @@ from torch import nn
 from transformers import DINOv3ViTConfig, DINOv3ViTModel
 
 sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
-from dinov3_fixtures import TINY_KW, perturb_dinov3_  # noqa: E402
+from dinov3_fixtures import TINY_KW, VITS16_KW, perturb_dinov3_  # noqa: E402
 from fixture_io import write_safetensors  # noqa: E402
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
@@ -416,23 +416,7 @@ FULL_CFG = dict(
     head_hidden=256,
     dropout=0.1,  # VistaConfig::default()
 )
-FULL_ENC = dict(
-    hidden_size=384,
-    num_hidden_layers=12,
-    num_attention_heads=6,
-    intermediate_size=1536,
-    patch_size=16,
-    num_register_tokens=4,
-    rope_theta=100.0,
-    layer_norm_eps=1e-5,
-    layerscale_value=1.0,
-    query_bias=True,
-    key_bias=False,
-    value_bias=True,
-    proj_bias=True,
-    mlp_bias=True,
-    hidden_act="gelu",
-)
+FULL_ENC = VITS16_KW  # the paper's ViT-S/16, as the Rust Dinov3Config::default()
 
 
 def bench(iters=5):

@@ -356,16 +356,13 @@ impl Vista {
     pub fn encode_frames_sharded(&self, images: Tensor<4>, shards: usize) -> FrameTokens {
         use rayon::prelude::*;
         let [n, c, h, w] = images.dims();
-        let shards = shards.clamp(1, n.max(1));
-        if shards == 1 {
+        let ranges = row_shards(n, shards);
+        if ranges.len() == 1 {
             return self.encode_frames(images, 1.0);
         }
-        let parts: Vec<FrameTokens> = (0..shards)
+        let parts: Vec<FrameTokens> = ranges
             .into_par_iter()
-            .map(|i| {
-                let r = i * n / shards..(i + 1) * n / shards;
-                self.encode_frames(images.clone().slice([r, 0..c, 0..h, 0..w]), 1.0)
-            })
+            .map(|r| self.encode_frames(images.clone().slice([r, 0..c, 0..h, 0..w]), 1.0))
             .collect();
         let grid = parts[0].grid;
         FrameTokens {
@@ -528,8 +525,17 @@ impl Vista {
     }
 }
 
-/// Runs `part` over up to `shards` contiguous row ranges of a batch of `b` rows, on scoped
-/// threads, and stacks the outputs in row order.
+/// Up to `shards` contiguous, near-equal row ranges covering `0..n` (at least one range, none
+/// empty unless `n` is 0): how a batch is split over threads.
+pub fn row_shards(n: usize, shards: usize) -> Vec<std::ops::Range<usize>> {
+    let shards = shards.clamp(1, n.max(1));
+    (0..shards)
+        .map(|i| i * n / shards..(i + 1) * n / shards)
+        .collect()
+}
+
+/// Runs `part` over the [`row_shards`] of a batch of `b` rows on rayon's pool, and stacks the
+/// outputs in row order.
 ///
 /// Why threads and not Burn's own: burn-flex is built without its `rayon` feature, so each op
 /// runs on the calling thread. With that feature on, its per-op parallelism (gemm's internal
@@ -541,24 +547,12 @@ pub fn sharded(
     shards: usize,
     part: impl Fn(std::ops::Range<usize>) -> VistaOutput + Sync,
 ) -> VistaOutput {
-    let shards = shards.clamp(1, b.max(1));
-    if shards == 1 {
+    use rayon::prelude::*;
+    let ranges = row_shards(b, shards);
+    if ranges.len() == 1 {
         return part(0..b);
     }
-    let ranges: Vec<_> = (0..shards)
-        .map(|i| i * b / shards..(i + 1) * b / shards)
-        .collect();
-    let outs: Vec<VistaOutput> = std::thread::scope(|s| {
-        let part = &part;
-        let handles: Vec<_> = ranges
-            .into_iter()
-            .map(|r| s.spawn(move || part(r)))
-            .collect();
-        handles
-            .into_iter()
-            .map(|h| h.join().unwrap_or_else(|e| std::panic::resume_unwind(e)))
-            .collect()
-    });
+    let outs: Vec<VistaOutput> = ranges.into_par_iter().map(&part).collect();
     let (distance, action): (Vec<_>, Vec<_>) =
         outs.into_iter().map(|o| (o.distance, o.action)).unzip();
     VistaOutput {

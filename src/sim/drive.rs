@@ -325,7 +325,20 @@ struct Recorder<'p> {
 /// Simulation steps per recorded frame.
 const SUB: usize = 10;
 
-impl Recorder<'_> {
+impl<'p> Recorder<'p> {
+    /// At rest at `start`, which is the first frame.
+    fn new(params: &'p DriveParams, start: Pose, max_steps: usize, max_frames: usize) -> Self {
+        Recorder {
+            params,
+            pose: start,
+            v: 0.0,
+            frames: vec![start],
+            step: 0,
+            max_steps,
+            max_frames,
+        }
+    }
+
     fn full(&self) -> bool {
         self.frames.len() >= self.max_frames
     }
@@ -439,15 +452,7 @@ fn drive_once(
         y: y0,
         yaw: rng.uniform(-std::f64::consts::PI, std::f64::consts::PI),
     };
-    let mut rec = Recorder {
-        params,
-        pose,
-        v: 0.0,
-        frames: vec![pose],
-        step: 0,
-        max_steps: params.frames * SUB * 50,
-        max_frames: params.frames,
-    };
+    let mut rec = Recorder::new(params, pose, params.frames * SUB * 50, params.frames);
     let (ds, win) = smoothing(world, params);
     while !rec.full() {
         // Next leg: a goal at least a few metres away.
@@ -545,16 +550,9 @@ pub fn drive_route(
     let (ds, win) = smoothing(world, params);
     let path = smooth_path(&raw, ds, win);
     let length = path.len() as f64 * ds;
-    let mut rec = Recorder {
-        params,
-        pose: start,
-        v: 0.0,
-        frames: vec![start],
-        step: 0,
-        // Generous: ten times the cruise time plus a minute of turning.
-        max_steps: ((10.0 * length / params.speed + 60.0) * params.rate_hz * SUB as f64) as usize,
-        max_frames: usize::MAX,
-    };
+    // Generous: ten times the cruise time plus a minute of turning.
+    let max_steps = ((10.0 * length / params.speed + 60.0) * params.rate_hz * SUB as f64) as usize;
+    let mut rec = Recorder::new(params, start, max_steps, usize::MAX);
     rec.follow(world, &path, ds, rng)?;
     // The final pose, if the robot moved since the last recorded frame.
     if rec.frames.last() != Some(&rec.pose) {
@@ -613,15 +611,7 @@ pub fn drive_recovery(
         // Resampled, not smoothed again: the recording already is the smoothed, cornered path,
         // and smoothing it twice cuts corners closer to the walls.
         let path = smooth_path(&raw, ds, 0);
-        let mut rec = Recorder {
-            params,
-            pose: start,
-            v: 0.0,
-            frames: vec![start],
-            step: 0,
-            max_steps: max_frames * SUB * 20,
-            max_frames,
-        };
+        let mut rec = Recorder::new(params, start, max_frames * SUB * 20, max_frames);
         match rec.follow(world, &path, ds, rng) {
             Ok(()) => return Ok(rec.frames),
             Err(e) => last_err = Some(e),

@@ -44,6 +44,42 @@ pub struct LossOutput {
     pub multi_cos_sim: Tensor<1>,
 }
 
+/// λ·w_a·L_action + μ(1−λ)·w_d·L_distance.
+fn combine(
+    action: &Tensor<1>,
+    distance: &Tensor<1>,
+    cfg: &LossConfig,
+    (action_w, distance_w): (f64, f64),
+) -> Tensor<1> {
+    action.clone() * (cfg.lambda * action_w)
+        + distance.clone() * (cfg.mu * (1.0 - cfg.lambda) * distance_w)
+}
+
+impl LossOutput {
+    /// This (part of a batch's) loss weighted as its share of the whole batch's: action terms
+    /// by `action_w`, the distance term by `distance_w`, the total rebuilt from both.
+    pub fn weighted(self, cfg: &LossConfig, (action_w, distance_w): (f64, f64)) -> LossOutput {
+        LossOutput {
+            total: combine(&self.action, &self.distance, cfg, (action_w, distance_w)),
+            action: self.action * action_w,
+            distance: self.distance * distance_w,
+            cos_sim: self.cos_sim * action_w,
+            multi_cos_sim: self.multi_cos_sim * action_w,
+        }
+    }
+
+    /// Field-wise sum (the shards of one batch).
+    pub fn sum(self, other: LossOutput) -> LossOutput {
+        LossOutput {
+            total: self.total + other.total,
+            action: self.action + other.action,
+            distance: self.distance + other.distance,
+            cos_sim: self.cos_sim + other.cos_sim,
+            multi_cos_sim: self.multi_cos_sim + other.multi_cos_sim,
+        }
+    }
+}
+
 /// The authors' reduction: mean over the batch of masked per-sample values, divided by
 /// (mask mean + 0.01) so a batch with few valid actions is not under-weighted.
 fn action_reduce(per_sample: Tensor<1>, mask: &Tensor<1>) -> Tensor<1> {
@@ -69,7 +105,7 @@ pub fn vista_loss(out: &VistaOutput, labels: &Labels, cfg: &LossConfig) -> LossO
     let distance = (out.distance.clone() - labels.distance.clone())
         .square()
         .mean();
-    let total = action.clone() * cfg.lambda + distance.clone() * (cfg.mu * (1.0 - cfg.lambda));
+    let total = combine(&action, &distance, cfg, (1.0, 1.0));
 
     let pxy = out.action.clone().detach().slice([0..b, 0..l, 0..2]);
     let lxy = labels.action.clone().slice([0..b, 0..l, 0..2]);

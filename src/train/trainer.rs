@@ -402,8 +402,8 @@ impl Trainer {
         let mut rng = SplitMix64::derive(seed, &[0x0_2095, step, micro as u64]);
         let scale = Dinov3::draw_rope_scale(self.config.model.encoder.pos_embed_rescale, &mut rng);
         let n = batch.len();
-        let shards = self.threads.clamp(1, n.max(1));
-        if shards == 1 {
+        let ranges = crate::model::vista::row_shards(n, self.threads);
+        if ranges.len() == 1 {
             return self.shard_step(&self.model, batch, scale, (1.0, 1.0));
         }
         // Each shard's share of the batch's loss: the distance term is a mean over rows, the
@@ -418,9 +418,6 @@ impl Trainer {
             mask[r.clone()].iter().map(|&m| m as f64).sum::<f64>() + 0.01 * r.len() as f64
         };
         let whole = denom(&(0..n));
-        let ranges: Vec<_> = (0..shards)
-            .map(|i| i * n / shards..(i + 1) * n / shards)
-            .collect();
         use rayon::prelude::*;
         let parts: Vec<anyhow::Result<(LossOutput, GradMap)>> = ranges
             .into_par_iter()
@@ -440,13 +437,7 @@ impl Trainer {
             accumulate(&mut grads, g);
             loss = Some(match loss {
                 None => l,
-                Some(a) => LossOutput {
-                    total: a.total + l.total,
-                    action: a.action + l.action,
-                    distance: a.distance + l.distance,
-                    cos_sim: a.cos_sim + l.cos_sim,
-                    multi_cos_sim: a.multi_cos_sim + l.multi_cos_sim,
-                },
+                Some(a) => a.sum(l),
             });
         }
         Ok((loss.expect("at least one shard"), grads))
@@ -458,7 +449,7 @@ impl Trainer {
         model: &Vista,
         batch: &Batch,
         scale: f64,
-        (action_w, distance_w): (f64, f64),
+        weights: (f64, f64),
     ) -> anyhow::Result<(LossOutput, GradMap)> {
         let history = self
             .config
@@ -492,16 +483,8 @@ impl Trainer {
             mask: batch.action_mask.clone(),
         };
         let mut loss = vista_loss(&out, &labels, &self.config.loss);
-        if (action_w, distance_w) != (1.0, 1.0) {
-            let c = &self.config.loss;
-            loss = LossOutput {
-                total: loss.action.clone() * (c.lambda * action_w)
-                    + loss.distance.clone() * (c.mu * (1.0 - c.lambda) * distance_w),
-                action: loss.action * action_w,
-                distance: loss.distance * distance_w,
-                cos_sim: loss.cos_sim * action_w,
-                multi_cos_sim: loss.multi_cos_sim * action_w,
-            };
+        if weights != (1.0, 1.0) {
+            loss = loss.weighted(&self.config.loss, weights);
         }
         let g = loss.total.backward();
         Ok((loss, grads_by_name(model, &g)))

@@ -45,6 +45,36 @@ pub fn rel_err(a: &[f32], b: &[f32]) -> f64 {
     (num / den).sqrt()
 }
 
+/// Two trainer steps (loss, gradients by name) agree: the total loss within 1e-5 (relative,
+/// at least absolute), the same parameters, and every gradient within 1e-4 of the largest
+/// |value| of the expected one. `what` names the case in the message.
+pub fn assert_same_step(
+    what: &str,
+    (loss, grads): &(vista::train::loss::LossOutput, vista::train::optim::GradMap),
+    (want_loss, want): &(vista::train::loss::LossOutput, vista::train::optim::GradMap),
+) {
+    let host = |t: &burn::tensor::Tensor<1>| t.to_data().try_into_vec_as::<f32>().unwrap();
+    let (a, e) = (host(&loss.total)[0], host(&want_loss.total)[0]);
+    assert!(
+        (a - e).abs() <= 1e-5 * e.abs().max(1.0),
+        "{what}: loss {a} vs {e}"
+    );
+    assert_eq!(
+        grads.keys().collect::<Vec<_>>(),
+        want.keys().collect::<Vec<_>>(),
+        "{what}"
+    );
+    for (name, g) in grads {
+        let (g, w) = (host(g), host(&want[name]));
+        let scale = w.iter().fold(1e-6f32, |m, v| m.max(v.abs()));
+        let worst = max_abs_diff(&g, &w);
+        assert!(
+            worst <= 1e-4 * scale,
+            "{what}: {name} differs by {worst} (max |g| {scale})"
+        );
+    }
+}
+
 pub fn assert_close(name: &str, got: &HostTensor, want: &HostTensor, atol: f32) {
     assert_eq!(got.shape, want.shape, "{name}: shape");
     let d = max_abs_diff(&got.data, &want.data);
