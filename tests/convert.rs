@@ -3,7 +3,7 @@
 //! give (`expected.json`, computed by the generator), the output must pass `vista-data check`
 //! and report its rate in `stats`, and bad input must fail with the file and topic named.
 
-mod common;
+use crate::common;
 
 use std::path::{Path, PathBuf};
 use std::process::{Command, Output};

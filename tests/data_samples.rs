@@ -590,3 +590,46 @@ fn mined_negatives_take_another_trajectorys_goal_at_the_largest_distance() {
     };
     assert!(bad_cfg.validate().unwrap_err().contains("negative_prob"));
 }
+
+#[test]
+fn start_padding_offers_the_trajectory_start_with_zero_history() {
+    // One 120-frame trajectory along +x, 0.05 m per frame at 4 Hz: spacings 1 … 2 (down to
+    // 2 Hz). The authors' index: 4·2 ≤ t < 120 − 5·2, 102 anchors. With start padding the first
+    // run starts at t = 0: 110.
+    let traj = || vec![along_x("t0", steps(120, 0.05))];
+    let plain = SampleIndex::new(
+        SampleConfig::default(),
+        vec![("d".into(), dataset(4.0, 0), traj())],
+    )
+    .unwrap();
+    let cfg = SampleConfig {
+        start_padding: true,
+        ..SampleConfig::default()
+    };
+    let idx = SampleIndex::new(cfg, vec![("d".into(), dataset(4.0, 0), traj())]).unwrap();
+    assert_eq!((plain.len(), idx.len()), (102, 110));
+    assert_eq!(idx.anchor(0).time, 0);
+    assert_eq!(idx.anchor(109).time, 109);
+    // t = 2, s = 1: observations t−4 … t clamp to frames 0, 0, 0, 1, 2. φ = 0.05 m (the mean
+    // step), so each real step is (1, 0) and the padded ones are (0, 0), all with Δyaw = 0.
+    let s = idx.sample_at("d", "t0", 2, 1, 3).unwrap();
+    assert_eq!(s.obs_frames, vec![0, 0, 0, 1, 2]);
+    assert!(s.padded);
+    assert_rows(
+        &s.history,
+        &[
+            [0.0, 0.0, 1.0, 0.0],
+            [0.0, 0.0, 1.0, 0.0],
+            [1.0, 0.0, 1.0, 0.0],
+            [1.0, 0.0, 1.0, 0.0],
+        ],
+        "history",
+    );
+    // Waypoints t+1 … t+5 are 1 … 5 steps ahead; the goal (g = 3) is 3 steps ahead.
+    assert_rows(
+        &s.waypoints,
+        &[1.0, 2.0, 3.0, 4.0, 5.0].map(|x| [x, 0.0, 1.0, 0.0]),
+        "waypoints",
+    );
+    assert!((s.distance - 3.0).abs() < TOL);
+}

@@ -1,8 +1,6 @@
 //! DINOv3 encoder parity with Hugging Face transformers (fixtures from tools/dinov3_fixtures.py).
 
-mod common;
-
-use common::*;
+use crate::common::*;
 use vista::model::dinov3::{rope_tables, seeded_hf_weights, Dinov3, Dinov3Config};
 use vista::model::weights::HostTensor;
 

@@ -1,9 +1,7 @@
 //! Loading and saving encoder weights: strict listing errors, the `model.` prefix, round trip,
 //! and the hf-hub path against a pre-populated offline cache.
 
-mod common;
-
-use common::*;
+use crate::common::*;
 use std::collections::BTreeMap;
 use vista::model::dinov3::Dinov3Config;
 use vista::model::pretrained::{load_dinov3, save_dinov3, WeightSource};

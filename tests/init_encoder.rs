@@ -3,11 +3,11 @@
 //! mismatch is caught at start-up naming the fields. Fixtures: tiny Hugging Face folders
 //! written by transformers (`tools/init_encoder_fixtures.py`).
 
-mod common;
+use crate::common;
 
+use crate::common::mem_source::MemSource;
 use burn::module::Module;
 use burn::tensor::Device;
-use common::mem_source::MemSource;
 use vista::model::vista::{Vista, VistaConfig};
 use vista::model::weights::{read_safetensors, write_safetensors, Precision};
 use vista::train::checkpoint;

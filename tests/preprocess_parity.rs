@@ -1,9 +1,7 @@
 //! The shared preprocessing against transformers' DINOv3 image processor (rescale, float
 //! antialiased bilinear resize, ImageNet normalization) on a committed image.
 
-mod common;
-
-use common::*;
+use crate::common::*;
 use vista::preprocess::preprocess_image;
 
 #[test]

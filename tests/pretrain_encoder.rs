@@ -2,7 +2,7 @@
 //! learns the column depths far below the label variance, and what it writes loads back as a
 //! Hugging Face encoder folder, bit for bit.
 
-mod common;
+use crate::common;
 
 use burn::tensor::{Device, Tensor, TensorData};
 use vista::model::pretrained::{load_dinov3, WeightSource};

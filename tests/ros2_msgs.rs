@@ -5,7 +5,7 @@
 //! re-encodes to the same bytes). Big-endian copies decode to the same values, and the RIHS01
 //! type hashes are rosbags'.
 
-mod common;
+use crate::common;
 
 use serde_json::Value;
 use vista::ros2::{

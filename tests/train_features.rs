@@ -2,10 +2,8 @@
 //! and gradients as encoding every frame every time, frames encoded once, and the settings it
 //! cannot honour refused.
 
-mod common;
-
+use crate::common::assert_same_step;
 use burn::tensor::Device;
-use common::assert_same_step;
 use vista::data::augment::AugmentConfig;
 use vista::data::loader::{Batch, Loader, LoaderConfig};
 use vista::data::synth::{run, Preset, SynthArgs};

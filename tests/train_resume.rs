@@ -2,10 +2,10 @@
 //! gradient accumulation and checkpoints work, and a non-finite loss stops the run naming the
 //! step while the last good checkpoint stays loadable.
 
-mod common;
+use crate::common;
 
+use crate::common::mem_source::MemSource;
 use burn::tensor::{Device, Tensor, TensorData};
-use common::mem_source::MemSource;
 use vista::model::vista::{Vista, VistaConfig};
 use vista::rng::SplitMix64;
 use vista::train::config::TrainConfig;

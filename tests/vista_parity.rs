@@ -2,10 +2,8 @@
 //! losses and gradients of a tiny configuration; parameter count of the paper's configuration;
 //! RoPE relativity of the decoder's attention.
 
-mod common;
-
+use crate::common::*;
 use burn::tensor::{Device, Tensor};
-use common::*;
 use vista::model::vista::{Vista, VistaConfig};
 use vista::model::weights::{self, HostTensor};
 use vista::train::loss::{vista_loss, Labels, LossConfig};

@@ -2,10 +2,8 @@
 //! on a tiny VISTA. In CI this runs on Debian's software Vulkan (lavapipe); it is skipped, with
 //! the reason printed, only where no wgpu adapter exists.
 
-mod common;
-
+use crate::common::*;
 use burn::tensor::Device;
-use common::*;
 use vista::model::vista::VistaConfig;
 use vista::model::weights::{self, HostTensor};
 use vista::train::loss::{vista_loss, Labels, LossConfig};

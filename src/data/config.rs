@@ -147,6 +147,11 @@ pub struct SampleConfig {
     /// random frame of another trajectory of the same dataset, labelled with distance
     /// `max_goal` and no action. 0 (the default) keeps every goal on the sample's own path.
     pub negative_prob: f64,
+    /// Also offer current frames in a trajectory's first (k−1)·s_max frames, their context
+    /// padded with the first frame and pose: zero history steps and repeated images, which is
+    /// what a robot starting from rest sees in deployment (the navigator holds it still for k
+    /// frames of warm-up). Off keeps the authors' index, which never pads.
+    pub start_padding: bool,
 }
 
 impl Default for SampleConfig {
@@ -164,6 +169,7 @@ impl Default for SampleConfig {
             cut_backwards: true,
             bad_trajectory: BadTrajectoryPolicy::Skip,
             negative_prob: 0.0,
+            start_padding: false,
         }
     }
 }

@@ -15,7 +15,8 @@
 //! padding and never span a backward step: within each forward run [a, b) of a trajectory
 //! (the whole trajectory when `cut_backwards` is off), current frames
 //! a + (k−1)·s_max ≤ t < b − end_slack − ℓ·s_max (end_slack at the trajectory's own end only),
-//! goals < b. The range is fixed by the dataset's largest spacing s_max, as ViNT does, so that
+//! goals < b. With `start_padding` the run that begins the trajectory starts at t = 0 instead:
+//! its first samples see the robot's start as a deployed robot does after warm-up. The range is fixed by the dataset's largest spacing s_max, as ViNT does, so that
 //! s can be drawn uniformly over all spacings at every t: a per-t range would offer only small
 //! spacings near the ends and skew the spacing distribution toward them.
 
@@ -321,7 +322,11 @@ impl SampleIndex {
                         continue;
                     }
                     let slack = if run.frames.end == n { end_slack } else { 0 };
-                    let lo = run.frames.start + (k - 1) * max_s;
+                    let lo = if index.cfg.start_padding && run.frames.start == 0 {
+                        0
+                    } else {
+                        run.frames.start + (k - 1) * max_s
+                    };
                     // t + ℓ·s_max < b − slack
                     let hi = run.frames.end.saturating_sub(slack + l * max_s);
                     for t in lo..hi {

@@ -12,6 +12,21 @@ use super::decoder::{Decoder, DecoderConfig};
 use super::dinov3::{Dinov3, Dinov3Config};
 use super::projector::Projector;
 
+/// The input of each action-history token.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum HistoryInput {
+    /// The paper's `[dx/φ, dy/φ, cos Δψ, sin Δψ]`.
+    #[default]
+    Displacement,
+    /// Only the normalized step length, as `[‖(dx, dy)‖/φ, 0, 1, 0]`: the scale reference VISTA
+    /// needs, without the path's shape. Trained on smooth drives, a model given the shape
+    /// learns to continue its own past motion (the copycat shortcut of behaviour cloning): in
+    /// closed loop a small drift then feeds on itself, and on a straight history it does not
+    /// turn (README, "Closed-loop benchmark").
+    StepLength,
+}
+
 /// Every size of the model. Defaults are the paper's "Model configuration" table.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
@@ -32,6 +47,9 @@ pub struct VistaConfig {
     pub horizon: usize,
     /// false = "VISTA w/o AH": no history tokens at all.
     pub use_action_history: bool,
+    /// What each history token is made from (see [`HistoryInput`]); the paper's displacement
+    /// by default.
+    pub history_input: HistoryInput,
     /// Waypoints carry (cos, sin) of the heading besides (x, y).
     pub learn_angle: bool,
     pub decoder_rope_base: f64,
@@ -55,6 +73,7 @@ impl Default for VistaConfig {
             context: 5,
             horizon: 5,
             use_action_history: true,
+            history_input: HistoryInput::Displacement,
             learn_angle: true,
             decoder_rope_base: 100.0,
         }
@@ -243,8 +262,21 @@ impl VistaConfig {
             context: self.context,
             horizon: self.horizon,
             action_dim: self.action_dim(),
+            step_length_history: self.history_input == HistoryInput::StepLength,
         }
     }
+}
+
+/// `[B, n, 4]` displacements → `[B, n, 4]` rows `[‖(dx, dy)‖, 0, 1, 0]` ([`HistoryInput::StepLength`]).
+fn step_lengths(history: Tensor<3>) -> Tensor<3> {
+    let [b, n, _] = history.dims();
+    let len = history
+        .slice([0..b, 0..n, 0..2])
+        .powi_scalar(2)
+        .sum_dim(2)
+        .sqrt();
+    let zero = len.zeros_like();
+    Tensor::cat(vec![len.clone(), zero.clone(), len.ones_like(), zero], 2)
 }
 
 /// MLP [hidden] (ReLU) → out.
@@ -273,6 +305,8 @@ pub struct Vista {
     context: usize,
     horizon: usize,
     action_dim: usize,
+    /// [`HistoryInput::StepLength`].
+    step_length_history: bool,
 }
 
 /// Encoded frames: `[N, T, d]` tokens on a `grid`, the unit the navigation cache stores.
@@ -434,6 +468,11 @@ impl Vista {
                 "expected {} history steps, got {nh}",
                 self.context - 1
             );
+            let hist = if self.step_length_history {
+                step_lengths(hist)
+            } else {
+                hist
+            };
             let tok = mlp.forward(hist) + temporal.slice([0..nh, 0..d]).unsqueeze::<3>();
             seq.push(tok);
         }
@@ -633,6 +672,65 @@ impl Vista {
 mod tests {
     use super::*;
     use crate::model::weights;
+
+    /// A step-length history sees only how far each step went: a turning history and a straight
+    /// one of the same step lengths give the same output; the paper's displacement input does not.
+    #[test]
+    fn step_length_history_ignores_the_path_shape() {
+        let device = Device::flex();
+        let obs = Tensor::<5>::ones([1, 5, 3, 32, 32], &device);
+        let goal = Tensor::<4>::ones([1, 3, 32, 32], &device);
+        let rows = |rows: [[f32; 4]; 4]| Tensor::<3>::from_floats([rows], &device);
+        // Steps of length 1, 0.5, 2, 0 along x, and the same lengths turning left.
+        let straight = [
+            [1.0, 0.0, 1.0, 0.0],
+            [0.5, 0.0, 1.0, 0.0],
+            [2.0, 0.0, 1.0, 0.0],
+            [0.0, 0.0, 1.0, 0.0],
+        ];
+        let turning = [
+            [0.6, 0.8, 0.8, 0.6],
+            [0.3, 0.4, 0.8, 0.6],
+            [0.0, 2.0, 0.0, 1.0],
+            [0.0, 0.0, 0.0, 1.0],
+        ];
+        let out = |cfg: &VistaConfig, m: &Vista, h: [[f32; 4]; 4]| {
+            let _ = cfg;
+            m.forward(obs.clone(), goal.clone(), Some(rows(h)), 1.0)
+                .to_rows()
+                .unwrap()
+        };
+        let base = VistaConfig {
+            dropout: 0.0,
+            ..VistaConfig::tiny(32)
+        };
+        let displacement = base.init(&device);
+        let t = weights::collect(&displacement);
+        let cfg = VistaConfig {
+            history_input: HistoryInput::StepLength,
+            ..base.clone()
+        };
+        let step_length = weights::load(cfg.init(&device), &t, true, "same weights").unwrap();
+        assert_eq!(
+            out(&cfg, &step_length, straight),
+            out(&cfg, &step_length, turning)
+        );
+        assert_ne!(
+            out(&base, &displacement, straight),
+            out(&base, &displacement, turning)
+        );
+        // With the same weights, a step-length model on straight steps is the displacement
+        // model on them: the straight rows already are [length, 0, 1, 0].
+        assert_eq!(
+            out(&cfg, &step_length, straight),
+            out(&base, &displacement, straight)
+        );
+        // Old checkpoints (no field) read as the paper's input.
+        let old: VistaConfig = serde_json::from_str("{}").unwrap();
+        assert_eq!(old.history_input, HistoryInput::Displacement);
+        let text = serde_json::to_string(&cfg).unwrap();
+        assert!(text.contains("\"history_input\":\"step_length\""), "{text}");
+    }
 
     /// The authors start the temporal embedding at zero (Burn's Embedding draws N(0, 1)).
     #[test]

@@ -103,6 +103,7 @@ pub fn tiny_vista_config(use_action_history: bool) -> vista::model::vista::Vista
         context: 5,
         horizon: 5,
         use_action_history,
+        history_input: vista::model::vista::HistoryInput::Displacement,
         learn_angle: true,
         decoder_rope_base: 100.0,
     }
