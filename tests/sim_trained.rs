@@ -1,9 +1,11 @@
 //! The committed sim checkpoints (`checkpoints/sim/`, trained by `configs/sim_*.toml`) drive a
 //! closed-loop trial in the test suite. They pin what training reached (README, "Closed-loop
 //! benchmark"): VISTA w/o AH follows the hallway for its first 5 m (PTN 59 %) before it hits the
-//! wall at the turn; an untrained model of the same size does not get past its first metres.
+//! wall at the turn; an untrained model of the same size does not get past its first metres; and
+//! VISTA (step-length history) takes the sharp turn of evaluation world 1 to the goal.
 
 use burn::tensor::Device;
+use vista::eval::closed_loop::metrics::Outcome;
 use vista::eval::closed_loop::{build_map, run_trial, Cell, TrialOptions, TrialResult};
 use vista::eval::load_checkpoint;
 use vista::model::vista::Vista;
@@ -17,8 +19,18 @@ fn checkpoint(name: &str) -> std::path::PathBuf {
 
 /// Trial 1 of cell A on the evaluation world `sharp_turn` seed 0, as `vista-sim` runs it.
 fn trial(model: Vista, cfg: &vista::model::vista::VistaConfig, opts: &TrialOptions) -> TrialResult {
+    trial_on(0, model, cfg, opts)
+}
+
+/// Trial 1 of cell A on the evaluation world `sharp_turn` of `seed`.
+fn trial_on(
+    seed: u64,
+    model: Vista,
+    cfg: &vista::model::vista::VistaConfig,
+    opts: &TrialOptions,
+) -> TrialResult {
     let dir = tempfile::tempdir().unwrap();
-    let scenario = Scenario::new(ScenarioKind::SharpTurn, 0).unwrap();
+    let scenario = Scenario::new(ScenarioKind::SharpTurn, seed).unwrap();
     let map = build_map(&scenario, &opts.camera, dir.path(), 0.5, 90).unwrap();
     let images = map.topomap().unwrap().load_images(&opts.frames).unwrap();
     let mut p = VistaPredictor::new(model, cfg, images, Device::flex()).unwrap();
@@ -61,5 +73,26 @@ fn the_trained_model_follows_the_hallway_and_an_untrained_one_does_not() {
         r.metrics.progress_m < 2.5,
         "untrained progress {:.1} m",
         r.metrics.progress_m
+    );
+}
+
+#[test]
+fn the_trained_vista_takes_the_sharp_turn_to_the_goal() {
+    // README: 18 of 20 trials of cell A on seed 1 (trials 0 and 14 collide).
+    let device = Device::flex();
+    let (model, cfg, frames) = load_checkpoint(&checkpoint("sim_vista"), &device).unwrap();
+    assert!(cfg.use_action_history);
+    let opts = TrialOptions {
+        frames,
+        ..TrialOptions::default()
+    };
+    let r = trial_on(1, model, &cfg, &opts);
+    assert_eq!(
+        r.metrics.outcome,
+        Outcome::Success,
+        "{:.1} m driven, {:.1} m along the route, goal error {:?}",
+        r.metrics.path_length_m,
+        r.metrics.progress_m,
+        r.metrics.goal_error_m
     );
 }
