@@ -1,5 +1,5 @@
 //! Every integration test in one binary: one link of Burn (with wgpu) instead of one per file,
-//! which kept a cold CI build within its disk. Each file is a module named after its concept.
+//! which keeps a cold CI build within its disk. Each file is a module named after its concept.
 //! Two stay apart: `hf_hub_offline` sets HF_HOME for its process, and `ros2` runs real-time
 //! processes whose 0.5 s staleness rules must not share the cores with the heavy numeric tests.
 

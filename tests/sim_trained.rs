@@ -17,12 +17,7 @@ fn checkpoint(name: &str) -> std::path::PathBuf {
         .join(format!("checkpoints/sim/{name}.safetensors"))
 }
 
-/// Trial 1 of cell A on the evaluation world `sharp_turn` seed 0, as `vista-sim` runs it.
-fn trial(model: Vista, cfg: &vista::model::vista::VistaConfig, opts: &TrialOptions) -> TrialResult {
-    trial_on(0, model, cfg, opts)
-}
-
-/// Trial 1 of cell A on the evaluation world `sharp_turn` of `seed`.
+/// Trial 1 of cell A on the evaluation world `sharp_turn` of `seed`, as `vista-sim` runs it.
 fn trial_on(
     seed: u64,
     model: Vista,
@@ -48,7 +43,7 @@ fn the_trained_model_follows_the_hallway_and_an_untrained_one_does_not() {
         frames,
         ..TrialOptions::default()
     };
-    let r = trial(model, &cfg, &opts);
+    let r = trial_on(0, model, &cfg, &opts);
     let ptn = r.metrics.ptn[0].percent;
     eprintln!(
         "trained: {:?}, {:.1} m driven, {:.1} m along the route, PTN {ptn:.2}",
@@ -62,7 +57,7 @@ fn the_trained_model_follows_the_hallway_and_an_untrained_one_does_not() {
     );
 
     let untrained = cfg.init(&device);
-    let r = trial(untrained, &cfg, &opts);
+    let r = trial_on(0, untrained, &cfg, &opts);
     let ptn = r.metrics.ptn[0].percent;
     eprintln!(
         "untrained: {:?}, {:.1} m driven, {:.1} m along the route, PTN {ptn:.2}",

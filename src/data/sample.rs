@@ -16,9 +16,10 @@
 //! (the whole trajectory when `cut_backwards` is off), current frames
 //! a + (k−1)·s_max ≤ t < b − end_slack − ℓ·s_max (end_slack at the trajectory's own end only),
 //! goals < b. With `start_padding` the run that begins the trajectory starts at t = 0 instead:
-//! its first samples see the robot's start as a deployed robot does after warm-up. The range is fixed by the dataset's largest spacing s_max, as ViNT does, so that
-//! s can be drawn uniformly over all spacings at every t: a per-t range would offer only small
-//! spacings near the ends and skew the spacing distribution toward them.
+//! its first samples see the robot's start as a deployed robot does after warm-up. The range
+//! is fixed by the dataset's largest spacing s_max, as ViNT does, so that s can be drawn
+//! uniformly over all spacings at every t: a per-t range would offer only small spacings near
+//! the ends and skew the spacing distribution toward them.
 
 use std::ops::Range;
 use std::path::{Path, PathBuf};

@@ -694,8 +694,7 @@ mod tests {
             [0.0, 2.0, 0.0, 1.0],
             [0.0, 0.0, 0.0, 1.0],
         ];
-        let out = |cfg: &VistaConfig, m: &Vista, h: [[f32; 4]; 4]| {
-            let _ = cfg;
+        let out = |m: &Vista, h: [[f32; 4]; 4]| {
             m.forward(obs.clone(), goal.clone(), Some(rows(h)), 1.0)
                 .to_rows()
                 .unwrap()
@@ -711,20 +710,11 @@ mod tests {
             ..base.clone()
         };
         let step_length = weights::load(cfg.init(&device), &t, true, "same weights").unwrap();
-        assert_eq!(
-            out(&cfg, &step_length, straight),
-            out(&cfg, &step_length, turning)
-        );
-        assert_ne!(
-            out(&base, &displacement, straight),
-            out(&base, &displacement, turning)
-        );
+        assert_eq!(out(&step_length, straight), out(&step_length, turning));
+        assert_ne!(out(&displacement, straight), out(&displacement, turning));
         // With the same weights, a step-length model on straight steps is the displacement
         // model on them: the straight rows already are [length, 0, 1, 0].
-        assert_eq!(
-            out(&cfg, &step_length, straight),
-            out(&base, &displacement, straight)
-        );
+        assert_eq!(out(&step_length, straight), out(&displacement, straight));
         // Old checkpoints (no field) read as the paper's input.
         let old: VistaConfig = serde_json::from_str("{}").unwrap();
         assert_eq!(old.history_input, HistoryInput::Displacement);
