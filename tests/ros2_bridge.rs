@@ -131,10 +131,8 @@ fn loopback_twist_image_and_flush_through_a_router() {
     let first = twist(0.25, -0.5);
     let got = publish_until_received(&mut a, 0, &first.encode().unwrap(), &b, 0);
     assert_eq!(Twist::decode(&got.payload).unwrap(), first);
-    let got = c
-        .recv_timeout(T)
-        .unwrap()
-        .expect("the third session's sample");
+    // c's subscription reaches the router on its own schedule: b matching says nothing of c.
+    let got = publish_until_received(&mut a, 0, &first.encode().unwrap(), &c, 0);
     assert_eq!(Twist::decode(&got.payload).unwrap(), first);
 
     // Once matched, a burst arrives whole and in order (reliable, keep-last 10 is per sample).
