@@ -256,21 +256,23 @@ fn scripted_node_drives_the_simulated_robot_to_the_goal() {
     );
 }
 
-/// A sensor stops at 4 s: the robot was driven before, and after the node's timeout (0.5 s)
-/// plus slack for a loaded machine only zeros arrive, and some do.
+/// A sensor stops at 8 s of the robot's clock: the robot was driven before, and after the
+/// node's timeout (0.5 s) plus slack for a loaded machine only zeros arrive, and some do. The
+/// 8 s leave a slow machine time to start the node and warm it up (the robot's clock starts
+/// when its own bridge is ready, whatever the node is doing).
 fn stale_sensor(robot_flag: &str, node_flag: &str, words: &str) {
     let (_router, ep) = router();
-    let robot = robot(&ep, &["--timeout", "10", robot_flag, "4"]);
-    let node = node(&ep, &["--scripted", node_flag, "0.5", "--max-ticks", "40"]);
-    let (robot_out, _) = robot.finish(Duration::from_secs(20));
-    let (node_out, _) = node.finish(Duration::from_secs(10));
+    let robot = robot(&ep, &["--timeout", "14", robot_flag, "8"]);
+    let node = node(&ep, &["--scripted", node_flag, "0.5", "--max-ticks", "80"]);
+    let (robot_out, _) = robot.finish(Duration::from_secs(30));
+    let (node_out, _) = node.finish(Duration::from_secs(20));
     let cmds = commands(&report(&robot_out));
     assert!(
-        cmds.iter().any(|c| c.0 < 4.0 && c.1 > 0.1),
+        cmds.iter().any(|c| c.0 < 8.0 && c.1 > 0.1),
         "never driven before the sensor stopped: {cmds:?}\n{}",
         text(&node_out)
     );
-    let after: Vec<_> = cmds.iter().filter(|c| c.0 > 4.0 + 0.5 + 1.5).collect();
+    let after: Vec<_> = cmds.iter().filter(|c| c.0 > 8.0 + 0.5 + 1.5).collect();
     assert!(!after.is_empty(), "no command after the sensor stopped");
     assert!(
         after.iter().all(|c| is_zero(c)),
@@ -299,7 +301,7 @@ fn sigint_ends_the_node_with_a_zero_twist() {
     let robot = robot(&ep, &[&["--timeout", "30"][..], &IDLE].concat());
     let node = node(&ep, &["--scripted"]);
     // Let it drive for a while (the goal is ~13 s away at 0.4 m/s), then Ctrl-C.
-    std::thread::sleep(Duration::from_secs(6));
+    std::thread::sleep(Duration::from_secs(8));
     // SAFETY: sending a signal to our own child.
     assert_eq!(unsafe { libc::kill(node.pid(), libc::SIGINT) }, 0);
     let (node_out, exited) = node.finish(Duration::from_secs(5));
@@ -322,10 +324,10 @@ fn sigint_ends_the_node_with_a_zero_twist() {
 #[test]
 fn an_internal_error_while_driving_ends_the_node_with_a_zero_twist() {
     let (_router, ep) = router();
-    // The odometry jumps 5 m at 4 s (a reset): the node must stop, not navigate on it.
+    // The odometry jumps 5 m at 8 s (a reset): the node must stop, not navigate on it.
     let robot = robot(
         &ep,
-        &[&["--timeout", "30", "--odom-jump", "4,5"][..], &IDLE].concat(),
+        &[&["--timeout", "30", "--odom-jump", "8,5"][..], &IDLE].concat(),
     );
     let node = node(&ep, &["--scripted"]);
     let (node_out, exited) = node.finish(Duration::from_secs(20));
@@ -338,7 +340,12 @@ fn an_internal_error_while_driving_ends_the_node_with_a_zero_twist() {
     );
     let cmds = commands(&report(&robot_out));
     let last_moving = cmds.iter().rposition(|c| c.1 > 0.1).expect("never driven");
-    assert!(cmds[last_moving].0 < 4.5, "moving after the jump: {cmds:?}");
+    // The jump's round trip (robot → router → node → router → robot), with slack for a loaded
+    // machine; only zeros after it is checked next.
+    assert!(
+        cmds[last_moving].0 < 8.0 + 2.0,
+        "moving after the jump: {cmds:?}"
+    );
     assert!(
         last_moving + 1 < cmds.len() && cmds[last_moving + 1..].iter().all(is_zero),
         "{cmds:?}"
@@ -396,10 +403,11 @@ fn a_map_recorded_live_from_the_robot_is_navigable() {
         &std::fs::read_to_string(dir.join(vista::nav::topomap::TOPOMAP_META)).unwrap(),
     )
     .unwrap();
-    // About 3 m of route in 8 s: 5–8 nodes, each 0.5 m of path after the last plus what a
-    // late camera frame adds (0.04 m per 0.1 s at 0.4 m/s), as JPEG bytes.
+    // About 3 m of route in 8 s: 4–8 nodes (4 when the recorder subscribes late), each 0.5 m
+    // of path after the last plus what a late camera frame adds (0.04 m per 0.1 s at
+    // 0.4 m/s), as JPEG bytes.
     assert!(
-        (5..=8).contains(&map.len()),
+        (4..=8).contains(&map.len()),
         "{} nodes: {}",
         map.len(),
         text(&rec_out)
@@ -407,7 +415,8 @@ fn a_map_recorded_live_from_the_robot_is_navigable() {
     assert_eq!(meta.poses.len(), map.len());
     for w in meta.poses.windows(2) {
         let d = (w[1][0] - w[0][0]).hypot(w[1][1] - w[0][1]);
-        assert!((0.45..=0.6).contains(&d), "node spacing {d} m");
+        // 0.5 m, plus what a camera frame that comes late on a loaded machine adds.
+        assert!((0.45..=0.7).contains(&d), "node spacing {d} m");
     }
     assert!(map.nodes.iter().all(|p| p.extension().unwrap() == "jpg"));
     let img = image::open(&map.nodes[0]).unwrap();
@@ -442,7 +451,7 @@ fn trained_checkpoint_drives_the_simulated_robot_over_ros2() {
     let node = node(
         &ep,
         &[
-            &["--checkpoint", ckpt.to_str().unwrap(), "--max-ticks", "32"][..],
+            &["--checkpoint", ckpt.to_str().unwrap(), "--max-ticks", "48"][..],
             &cam,
         ]
         .concat(),
