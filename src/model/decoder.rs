@@ -6,9 +6,10 @@ use burn::nn::{
     Dropout, DropoutConfig, Embedding, EmbeddingConfig, LayerNorm, LayerNormConfig, Linear,
     LinearConfig,
 };
-use burn::tensor::activation::{gelu, softmax};
+use burn::tensor::activation::softmax;
 use burn::tensor::{Device, Tensor, TensorData};
 
+use super::activation::gelu;
 use super::dinov3::{attention_core, merge_heads, split_heads};
 
 #[derive(Module, Debug)]

@@ -2,6 +2,7 @@
 //! decoder and heads, with their weight I/O. Knows tensors, not files of datasets or training.
 
 pub mod action_history;
+pub mod activation;
 pub mod decoder;
 pub mod dinov3;
 pub mod pretrained;

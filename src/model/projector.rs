@@ -6,8 +6,9 @@
 
 use burn::module::Module;
 use burn::nn::conv::{Conv2d, Conv2dConfig};
-use burn::tensor::activation::gelu;
 use burn::tensor::{Device, Tensor};
+
+use super::activation::gelu;
 
 #[derive(Module, Debug)]
 pub struct Projector {

@@ -1,0 +1,183 @@
+//! Exact GELU, x·Φ(x), with a fast path for CPU inference.
+//!
+//! Burn computes GELU as five element-wise passes around flex's `erf`, a scalar libm call per
+//! element: about 10 % of a cached navigation step and 15 % of a frozen-encoder training step
+//! in `perf`. Outside autodiff on a CPU device this computes it in one pass over the tensor's
+//! data instead, with an erf whose every operation vectorizes (AVX-512 or AVX2 when the CPU has
+//! them, picked at run time). Under autodiff, on a GPU, or for non-f32 data, Burn's own GELU
+//! runs, so training gradients and the wgpu path are unchanged.
+
+use burn::tensor::activation;
+use burn::tensor::{DType, Device, Tensor};
+
+/// GELU with the exact (erf) form that PyTorch's `nn.GELU()` and DINOv3 use.
+pub fn gelu<const D: usize>(x: Tensor<D>) -> Tensor<D> {
+    if x.is_autodiff() || x.dtype() != DType::F32 || !on_cpu(&x.device()) {
+        return activation::gelu(x);
+    }
+    let device = x.device();
+    let mut data = x.into_data();
+    match data.as_mut_slice::<f32>() {
+        Ok(v) => gelu_in_place(v),
+        Err(_) => return activation::gelu(Tensor::from_data(data, &device)),
+    }
+    Tensor::from_data(data, &device)
+}
+
+fn on_cpu(device: &Device) -> bool {
+    let plain = device.clone().inner();
+    #[allow(deprecated)]
+    let cpu = plain == Device::flex() || plain == Device::ndarray();
+    cpu
+}
+
+/// GELU of every element, in place.
+pub fn gelu_in_place(v: &mut [f32]) {
+    #[cfg(target_arch = "x86_64")]
+    {
+        if std::arch::is_x86_feature_detected!("avx512f") {
+            // SAFETY: the CPU has AVX-512F (checked just above).
+            return unsafe { gelu_avx512(v) };
+        }
+        if std::arch::is_x86_feature_detected!("avx2") && std::arch::is_x86_feature_detected!("fma")
+        {
+            // SAFETY: the CPU has AVX2 and FMA (checked just above).
+            return unsafe { gelu_avx2(v) };
+        }
+    }
+    gelu_slice(v)
+}
+
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx512f")]
+unsafe fn gelu_avx512(v: &mut [f32]) {
+    gelu_slice(v)
+}
+
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2,fma")]
+unsafe fn gelu_avx2(v: &mut [f32]) {
+    gelu_slice(v)
+}
+
+/// Branch-free, so the compiler vectorizes it at whatever width the caller enables.
+#[inline(always)]
+fn gelu_slice(v: &mut [f32]) {
+    for x in v.iter_mut() {
+        *x = gelu_one(*x);
+    }
+}
+
+/// x·Φ(x) = x/2 · (1 + erf(x/√2)); exactly 0 below −10 (true value < 1e−22), so −∞ gives 0, not
+/// NaN; NaN stays NaN.
+#[inline(always)]
+fn gelu_one(x: f32) -> f32 {
+    let g = 0.5 * x * (1.0 + erf(x * std::f32::consts::FRAC_1_SQRT_2));
+    if x < -10.0 {
+        0.0
+    } else {
+        g
+    }
+}
+
+/// erf from erfc(|x|) = t·exp(−x² + P(t)), t = 1/(1 + |x|/2): the Chebyshev fit of Numerical
+/// Recipes (`erfcc`, fractional error of erfc below 1.2e−7 everywhere), so |error| ≤ 1.2e−7.
+#[inline(always)]
+fn erf(x: f32) -> f32 {
+    let z = x.abs();
+    let t = 1.0 / (1.0 + 0.5 * z);
+    let p = -1.2655122
+        + t * (1.0000237
+            + t * (0.37409196
+                + t * (0.09678418
+                    + t * (-0.18628806
+                        + t * (0.27886807
+                            + t * (-1.135204
+                                + t * (1.4885159 + t * (-0.82215223 + t * 0.17087277))))))));
+    let erfc = t * exp(-z * z + p);
+    let r = 1.0 - erfc;
+    if x < 0.0 {
+        -r
+    } else {
+        r
+    }
+}
+
+/// e^y for y ≤ 0 (what `erf` needs), branch-free: y = k·ln 2 + r with |r| ≤ ln 2 / 2, e^r by its
+/// degree-7 Taylor polynomial (relative error below 2e−9 there), 2^k from the exponent bits.
+/// Below −87 (where 2^k would leave the normal range) the result flushes to 0.
+#[inline(always)]
+fn exp(y: f32) -> f32 {
+    let y = y.max(-87.0);
+    // Round y/ln 2 to the nearest integer with the 1.5·2^23 trick (no `round`, which SSE2 lacks).
+    const MAGIC: f32 = 12_582_912.0;
+    let shifted = y * std::f32::consts::LOG2_E + MAGIC;
+    let k = shifted - MAGIC;
+    // The same k as an integer, from the low mantissa bits: integer ops that vectorize, where
+    // `k as i32` (a saturating conversion) compiles to scalar code lane by lane.
+    let ki = shifted.to_bits() as i32 - MAGIC.to_bits() as i32;
+    // Cody–Waite: ln 2 in two parts, so r keeps its low bits.
+    let r = y - k * 0.693_145_75 - k * 1.428_606_8e-6;
+    let p = 1.0
+        + r * (1.0
+            + r * (0.5
+                + r * (1.0 / 6.0
+                    + r * (1.0 / 24.0 + r * (1.0 / 120.0 + r * (1.0 / 720.0 + r / 5040.0))))));
+    let scale = f32::from_bits(((ki + 127) as u32) << 23);
+    p * scale
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// Against Burn's GELU on flex (libm `erff`) over a dense grid of [−12, 12], the tails, and
+    /// the special values.
+    #[test]
+    fn matches_burns_exact_gelu() {
+        let n = 240_001;
+        let mut xs: Vec<f32> = (0..n)
+            .map(|i| -12.0 + 24.0 * i as f32 / (n - 1) as f32)
+            .collect();
+        xs.extend([-1e30, -87.5, -20.0, -10.0, 1e-30, -1e-30, 0.0, 50.0, 1e30]);
+        let device = Device::flex();
+        let reference: Vec<f32> =
+            activation::gelu(Tensor::<1>::from_floats(xs.as_slice(), &device))
+                .into_data()
+                .try_to_vec::<f32>()
+                .unwrap();
+        let mut ours = xs.clone();
+        gelu_in_place(&mut ours);
+        let mut generic = xs.clone();
+        gelu_slice(&mut generic);
+        for ((&x, &r), (&a, &b)) in xs.iter().zip(&reference).zip(ours.iter().zip(&generic)) {
+            let tol = 2e-7 * (1.0 + x.abs());
+            assert!((a - r).abs() <= tol, "gelu({x}) = {a}, Burn's {r}");
+            assert!((b - r).abs() <= tol, "scalar gelu({x}) = {b}, Burn's {r}");
+        }
+        let mut special = [f32::NEG_INFINITY, f32::INFINITY, f32::NAN];
+        gelu_in_place(&mut special);
+        assert_eq!(special[0], 0.0);
+        assert_eq!(special[1], f32::INFINITY);
+        assert!(special[2].is_nan());
+    }
+
+    /// The tensor entry point takes the fast path on flex inference and Burn's under autodiff,
+    /// with the same values, shape and device.
+    #[test]
+    fn tensor_gelu_agrees_with_and_without_autodiff() {
+        let device = Device::flex();
+        let x = Tensor::<2>::from_floats([[-3.0, -0.5, 0.0], [0.25, 1.0, 4.0]], &device);
+        let fast = gelu(x.clone());
+        let ad = gelu(x.clone().autodiff());
+        assert!(ad.is_autodiff());
+        assert_eq!(fast.dims(), [2, 3]);
+        let (a, b): (Vec<f32>, Vec<f32>) = (
+            fast.into_data().try_to_vec::<f32>().unwrap(),
+            ad.inner().into_data().try_to_vec::<f32>().unwrap(),
+        );
+        for (a, b) in a.iter().zip(&b) {
+            assert!((a - b).abs() < 1e-6, "{a} vs {b}");
+        }
+    }
+}
