@@ -28,10 +28,7 @@ pub fn tune_allocator() {
 /// training batch) on `device`: 1 on a GPU, else `VISTA_THREADS` when set, else every core.
 /// See [`crate::model::vista::sharded`] for why this is ours and not Burn's.
 pub fn compute_threads(device: &Device) -> usize {
-    let plain = device.clone().inner();
-    #[allow(deprecated)]
-    let cpu = plain == Device::flex() || plain == Device::ndarray();
-    if !cpu {
+    if !is_cpu(device) {
         return 1;
     }
     if let Some(n) = std::env::var("VISTA_THREADS")
@@ -41,6 +38,14 @@ pub fn compute_threads(device: &Device) -> usize {
         return n.max(1);
     }
     std::thread::available_parallelism().map_or(1, |n| n.get())
+}
+
+/// Whether `device` (with or without autodiff) is one of the CPU backends, flex or ndarray.
+pub fn is_cpu(device: &Device) -> bool {
+    let plain = device.clone().inner();
+    #[allow(deprecated)]
+    let cpu = plain == Device::flex() || plain == Device::ndarray();
+    cpu
 }
 
 /// The compute backends a user can pick with `--backend`.

@@ -173,17 +173,7 @@ fn loopback_twist_image_and_flush_through_a_router() {
     assert!(cdr.len() > 57_000);
     drain(&b, Duration::from_millis(200));
     // Sensor topics drop under congestion (as ROS 2's sensor QoS may): publish until it lands.
-    let end = Instant::now() + T;
-    let got = loop {
-        assert!(Instant::now() < end, "the image never arrived");
-        a.publish(1, &cdr).unwrap();
-        a.flush(T).unwrap();
-        if let Some(r) = b.recv_timeout(Duration::from_millis(200)).unwrap() {
-            if r.subscriber == 1 {
-                break r;
-            }
-        }
-    };
+    let got = publish_until_received(&mut a, 1, &cdr, &b, 1);
     assert_eq!(got.payload, cdr);
     assert_eq!(Image::decode(&got.payload).unwrap(), image);
 

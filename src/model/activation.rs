@@ -1,18 +1,19 @@
 //! Exact GELU, x·Φ(x), with a fast path for CPU inference.
 //!
 //! Burn computes GELU as five element-wise passes around flex's `erf`, a scalar libm call per
-//! element: about 10 % of a cached navigation step and 15 % of a frozen-encoder training step
-//! in `perf`. Outside autodiff on a CPU device this computes it in one pass over the tensor's
+//! element: about 10 % of a cached navigation step in `perf` (and 15 % of a frozen-encoder
+//! training step while the feature cache fills, of which only the encoder's share is
+//! inference). Outside autodiff on a CPU device this computes it in one pass over the tensor's
 //! data instead, with an erf whose every operation vectorizes (AVX-512 or AVX2 when the CPU has
 //! them, picked at run time). Under autodiff, on a GPU, or for non-f32 data, Burn's own GELU
 //! runs, so training gradients and the wgpu path are unchanged.
 
 use burn::tensor::activation;
-use burn::tensor::{DType, Device, Tensor};
+use burn::tensor::{DType, Tensor};
 
 /// GELU with the exact (erf) form that PyTorch's `nn.GELU()` and DINOv3 use.
 pub fn gelu<const D: usize>(x: Tensor<D>) -> Tensor<D> {
-    if x.is_autodiff() || x.dtype() != DType::F32 || !on_cpu(&x.device()) {
+    if x.is_autodiff() || x.dtype() != DType::F32 || !crate::backend::is_cpu(&x.device()) {
         return activation::gelu(x);
     }
     let device = x.device();
@@ -22,13 +23,6 @@ pub fn gelu<const D: usize>(x: Tensor<D>) -> Tensor<D> {
         Err(_) => return activation::gelu(Tensor::from_data(data, &device)),
     }
     Tensor::from_data(data, &device)
-}
-
-fn on_cpu(device: &Device) -> bool {
-    let plain = device.clone().inner();
-    #[allow(deprecated)]
-    let cpu = plain == Device::flex() || plain == Device::ndarray();
-    cpu
 }
 
 /// GELU of every element, in place.
@@ -130,6 +124,7 @@ fn exp(y: f32) -> f32 {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use burn::tensor::Device;
 
     /// Against Burn's GELU on flex (libm `erff`) over a dense grid of [−12, 12], the tails, and
     /// the special values.
