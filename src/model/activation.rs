@@ -1,12 +1,13 @@
-//! Exact GELU, x·Φ(x), with a fast path for CPU inference.
+//! Exact GELU, x·Φ(x), and attention's scaled softmax, with fast paths for CPU inference.
 //!
 //! Burn computes GELU as five element-wise passes around flex's `erf`, a scalar libm call per
 //! element: about 10 % of a cached navigation step in `perf` (and 15 % of a frozen-encoder
 //! training step while the feature cache fills, of which only the encoder's share is
 //! inference). Outside autodiff on a CPU device this computes it in one pass over the tensor's
 //! data instead, with an erf whose every operation vectorizes (AVX-512 or AVX2 when the CPU has
-//! them, picked at run time). Under autodiff, on a GPU, or for non-f32 data, Burn's own GELU
-//! runs, so training gradients and the wgpu path are unchanged.
+//! them, picked at run time). The softmax gets the same treatment with the same exp. Under
+//! autodiff, on a GPU, or for non-f32 data, Burn's own ops run, so training gradients and the
+//! wgpu path are unchanged.
 
 use burn::tensor::activation;
 use burn::tensor::{DType, Tensor};
@@ -23,6 +24,103 @@ pub fn gelu<const D: usize>(x: Tensor<D>) -> Tensor<D> {
         Err(_) => return activation::gelu(Tensor::from_data(data, &device)),
     }
     Tensor::from_data(data, &device)
+}
+
+/// softmax(scale · x) over the last dimension, scale > 0: attention's scaled softmax. Burn's
+/// is five passes with a scalar libm `exp` (about 10 % of a cached navigation step with the
+/// scaling); on CPU inference this is one pass per row with the vectorized exp below. Under
+/// autodiff, on a GPU, or for non-f32 data it is Burn's `softmax(x · scale)`.
+pub fn scaled_softmax<const D: usize>(x: Tensor<D>, scale: f64) -> Tensor<D> {
+    if x.is_autodiff() || x.dtype() != DType::F32 || !crate::backend::is_cpu(&x.device()) {
+        return activation::softmax(x * scale, D - 1);
+    }
+    let device = x.device();
+    let n = x.dims()[D - 1];
+    let mut data = x.into_data();
+    match data.as_mut_slice::<f32>() {
+        Ok(v) if n > 0 => softmax_rows_in_place(v, n, scale as f32),
+        _ => return activation::softmax(Tensor::from_data(data, &device) * scale, D - 1),
+    }
+    Tensor::from_data(data, &device)
+}
+
+/// [`scaled_softmax`] of each row of `n` contiguous values, in place.
+pub fn softmax_rows_in_place(v: &mut [f32], n: usize, scale: f32) {
+    #[cfg(target_arch = "x86_64")]
+    {
+        if std::arch::is_x86_feature_detected!("avx512f") {
+            // SAFETY: the CPU has AVX-512F (checked just above).
+            return unsafe { softmax_avx512(v, n, scale) };
+        }
+        if std::arch::is_x86_feature_detected!("avx2") && std::arch::is_x86_feature_detected!("fma")
+        {
+            // SAFETY: the CPU has AVX2 and FMA (checked just above).
+            return unsafe { softmax_avx2(v, n, scale) };
+        }
+    }
+    softmax_rows(v, n, scale)
+}
+
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx512f")]
+unsafe fn softmax_avx512(v: &mut [f32], n: usize, scale: f32) {
+    softmax_rows(v, n, scale)
+}
+
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2,fma")]
+unsafe fn softmax_avx2(v: &mut [f32], n: usize, scale: f32) {
+    softmax_rows(v, n, scale)
+}
+
+/// Lanes of the max and sum accumulators: float reductions only vectorize when written lane by
+/// lane, since the compiler may not reorder a sequential fold.
+const LANES: usize = 16;
+
+#[inline(always)]
+fn softmax_rows(v: &mut [f32], n: usize, scale: f32) {
+    for row in v.chunks_exact_mut(n) {
+        let mut max = [f32::NEG_INFINITY; LANES];
+        let mut nan = [false; LANES];
+        let mut chunks = row.chunks_exact(LANES);
+        for c in &mut chunks {
+            for l in 0..LANES {
+                max[l] = if c[l] > max[l] { c[l] } else { max[l] };
+                nan[l] |= c[l].is_nan();
+            }
+        }
+        let mut m = f32::NEG_INFINITY;
+        for &x in chunks.remainder().iter().chain(&max) {
+            m = if x > m { x } else { m };
+        }
+        if nan.iter().any(|&b| b) || chunks.remainder().iter().any(|x| x.is_nan()) || !m.is_finite()
+        {
+            // NaN or ±∞ in the row: the plain formula, so they propagate as in Burn's softmax.
+            let e: Vec<f32> = row.iter().map(|&x| (scale * (x - m)).exp()).collect();
+            let sum: f32 = e.iter().sum();
+            for (x, e) in row.iter_mut().zip(e) {
+                *x = e / sum;
+            }
+            continue;
+        }
+        let mut sum = [0.0f32; LANES];
+        let mut chunks = row.chunks_exact_mut(LANES);
+        for c in &mut chunks {
+            for l in 0..LANES {
+                c[l] = exp(scale * (c[l] - m));
+                sum[l] += c[l];
+            }
+        }
+        let mut s: f32 = sum.iter().sum();
+        for x in chunks.into_remainder() {
+            *x = exp(scale * (*x - m));
+            s += *x;
+        }
+        let inv = 1.0 / s;
+        for x in row.iter_mut() {
+            *x *= inv;
+        }
+    }
 }
 
 /// GELU of every element, in place.
@@ -97,7 +195,7 @@ fn erf(x: f32) -> f32 {
     }
 }
 
-/// e^y for y ≤ 0 (what `erf` needs), branch-free: y = k·ln 2 + r with |r| ≤ ln 2 / 2, e^r by its
+/// e^y for y ≤ 0 (what `erf` and the softmax need), branch-free: y = k·ln 2 + r with |r| ≤ ln 2 / 2, e^r by its
 /// degree-7 Taylor polynomial (relative error below 2e−9 there), 2^k from the exponent bits.
 /// Below −87 (where 2^k would leave the normal range) the result flushes to 0.
 #[inline(always)]
@@ -155,6 +253,49 @@ mod tests {
         assert_eq!(special[0], 0.0);
         assert_eq!(special[1], f32::INFINITY);
         assert!(special[2].is_nan());
+    }
+
+    /// Against Burn's softmax of the scaled tensor: rows shorter and longer than the lanes, wide
+    /// and narrow value ranges; and NaN or ∞ in a row propagate as in Burn's.
+    #[test]
+    fn scaled_softmax_matches_burns() {
+        let device = Device::flex();
+        let mut rng = crate::rng::SplitMix64::new(3);
+        for (rows, n, range, scale) in [(7, 1, 1.0, 1.0), (5, 13, 30.0, 0.125), (9, 222, 8.0, 0.3)]
+        {
+            let x: Vec<f32> = (0..rows * n)
+                .map(|_| rng.uniform(-range, range) as f32)
+                .collect();
+            let t = Tensor::<2>::from_data(burn::tensor::TensorData::new(x, [rows, n]), &device);
+            let reference: Vec<f32> = activation::softmax(t.clone() * scale, 1)
+                .into_data()
+                .try_to_vec::<f32>()
+                .unwrap();
+            let ours: Vec<f32> = scaled_softmax(t.clone(), scale)
+                .into_data()
+                .try_to_vec::<f32>()
+                .unwrap();
+            let ad: Vec<f32> = scaled_softmax(t.autodiff(), scale)
+                .inner()
+                .into_data()
+                .try_to_vec::<f32>()
+                .unwrap();
+            for ((a, r), b) in ours.iter().zip(&reference).zip(&ad) {
+                assert!((a - r).abs() <= 1e-6 + 2e-6 * r, "n {n}: {a} vs Burn's {r}");
+                assert!(
+                    (b - r).abs() <= 1e-6 * r,
+                    "the autodiff path is Burn's: {b} vs {r}"
+                );
+            }
+            for row in ours.chunks(n) {
+                let sum: f32 = row.iter().sum();
+                assert!((sum - 1.0).abs() < 1e-5, "row sum {sum}");
+            }
+        }
+        let mut v = [0.0, f32::NAN, 1.0, 2.0, f32::INFINITY, 0.0];
+        softmax_rows_in_place(&mut v, 3, 1.0);
+        assert!(v[..3].iter().all(|x| x.is_nan()), "{v:?}");
+        assert!(v[3..].iter().all(|x| x.is_nan()), "{v:?}");
     }
 
     /// The tensor entry point takes the fast path on flex inference and Burn's under autodiff,

@@ -9,11 +9,10 @@ use std::path::{Path, PathBuf};
 use burn::module::{Module, Param};
 use burn::nn::conv::{Conv2d, Conv2dConfig};
 use burn::nn::{LayerNorm, LayerNormConfig, Linear, LinearConfig};
-use burn::tensor::activation::softmax;
 use burn::tensor::{Device, Tensor, TensorData};
 use serde::{Deserialize, Serialize};
 
-use super::activation::gelu;
+use super::activation::{gelu, scaled_softmax};
 use super::weights::{self, HostTensor, WeightsError};
 
 /// Encoder sizes. Defaults are ViT-S/16 (`facebook/dinov3-vits16-pretrain-lvd1689m`); field names
@@ -302,11 +301,11 @@ pub fn rotate_half<const D: usize>(x: Tensor<D>) -> Tensor<D> {
     Tensor::cat(vec![b.neg(), a], D - 1)
 }
 
-/// Multi-head self-attention core on `[B, H, N, Dh]` tensors (no mask).
+/// Multi-head self-attention core on `[B, H, N, Dh]` tensors (no mask). The scale is folded
+/// into [`scaled_softmax`], which on CPU inference is one vectorized pass over the scores.
 pub fn attention_core(q: Tensor<4>, k: Tensor<4>, v: Tensor<4>) -> Tensor<4> {
     let dh = q.dims()[3];
-    let scores = q.matmul(k.swap_dims(2, 3)) * (dh as f64).powf(-0.5);
-    softmax(scores, 3).matmul(v)
+    scaled_softmax(q.matmul(k.swap_dims(2, 3)), (dh as f64).powf(-0.5)).matmul(v)
 }
 
 /// `[B, N, C]` → `[B, H, N, C/H]`.
@@ -485,4 +484,41 @@ pub fn seeded_hf_weights(
             (name, HostTensor::new(shape, data))
         })
         .collect()
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// The inference path (the vectorized softmax) and the autodiff path (Burn's ops) agree, on
+    /// the strided `[B, H, N, Dh]` views that `split_heads` hands them.
+    #[test]
+    fn attention_inference_matches_the_autodiff_path() {
+        let device = Device::flex();
+        let (b, n, h, dh) = (2, 37, 3, 16);
+        let mut rng = crate::rng::SplitMix64::new(7);
+        let mut x = || {
+            let v: Vec<f32> = (0..b * n * h * dh)
+                .map(|_| rng.uniform(-2.0, 2.0) as f32)
+                .collect();
+            split_heads(
+                Tensor::<3>::from_data(TensorData::new(v, [b, n, h * dh]), &device),
+                h,
+            )
+        };
+        let (q, k, v) = (x(), x(), x());
+        let fused = attention_core(q.clone(), k.clone(), v.clone());
+        let plain = attention_core(q.autodiff(), k.autodiff(), v.autodiff()).inner();
+        assert_eq!(fused.dims(), [b, h, n, dh]);
+        let (a, r) = (
+            fused.into_data().try_to_vec::<f32>().unwrap(),
+            plain.into_data().try_to_vec::<f32>().unwrap(),
+        );
+        let worst = a
+            .iter()
+            .zip(&r)
+            .map(|(a, r)| (a - r).abs())
+            .fold(0.0, f32::max);
+        assert!(worst < 1e-5, "inference vs autodiff attention: {worst}");
+    }
 }
