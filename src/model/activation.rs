@@ -12,9 +12,14 @@
 use burn::tensor::activation;
 use burn::tensor::{DType, Tensor};
 
+/// Whether `x` takes a fast path: f32 on a CPU backend, outside autodiff.
+fn fast_path<const D: usize>(x: &Tensor<D>) -> bool {
+    !x.is_autodiff() && x.dtype() == DType::F32 && crate::backend::is_cpu(&x.device())
+}
+
 /// GELU with the exact (erf) form that PyTorch's `nn.GELU()` and DINOv3 use.
 pub fn gelu<const D: usize>(x: Tensor<D>) -> Tensor<D> {
-    if x.is_autodiff() || x.dtype() != DType::F32 || !crate::backend::is_cpu(&x.device()) {
+    if !fast_path(&x) {
         return activation::gelu(x);
     }
     let device = x.device();
@@ -31,7 +36,7 @@ pub fn gelu<const D: usize>(x: Tensor<D>) -> Tensor<D> {
 /// scaling); on CPU inference this is one pass per row with the vectorized exp below. Under
 /// autodiff, on a GPU, or for non-f32 data it is Burn's `softmax(x · scale)`.
 pub fn scaled_softmax<const D: usize>(x: Tensor<D>, scale: f64) -> Tensor<D> {
-    if x.is_autodiff() || x.dtype() != DType::F32 || !crate::backend::is_cpu(&x.device()) {
+    if !fast_path(&x) {
         return activation::softmax(x * scale, D - 1);
     }
     let device = x.device();

@@ -6,10 +6,9 @@ use burn::nn::{
     Dropout, DropoutConfig, Embedding, EmbeddingConfig, LayerNorm, LayerNormConfig, Linear,
     LinearConfig,
 };
-use burn::tensor::activation::softmax;
 use burn::tensor::{Device, Tensor, TensorData};
 
-use super::activation::gelu;
+use super::activation::{gelu, scaled_softmax};
 use super::dinov3::{attention_core, merge_heads, split_heads};
 
 #[derive(Module, Debug)]
@@ -126,7 +125,7 @@ impl SelfAttention {
         let v = split_heads(self.v_proj.forward(x), h);
         let out = if dropout.prob > 0.0 && v.is_autodiff() {
             let dh = q.dims()[3];
-            let p = softmax(q.matmul(k.swap_dims(2, 3)) * (dh as f64).powf(-0.5), 3);
+            let p = scaled_softmax(q.matmul(k.swap_dims(2, 3)), (dh as f64).powf(-0.5));
             dropout.forward(p).matmul(v)
         } else {
             attention_core(q, k, v)
