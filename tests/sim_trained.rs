@@ -1,8 +1,8 @@
 //! The committed sim checkpoints (`checkpoints/sim/`, trained by `configs/sim_*.toml`) drive a
 //! closed-loop trial in the test suite. They pin what training reached (README, "Closed-loop
-//! benchmark"): VISTA w/o AH follows the hallway for its first 5 m (PTN 59 %) before it hits the
-//! wall at the turn; an untrained model of the same size does not get past its first metres; and
-//! VISTA (step-length history) takes the sharp turn of evaluation world 1 to the goal.
+//! benchmark"): VISTA w/o AH follows the hallway of evaluation world 0 through its turn to the
+//! goal (PTN 100 % in trial 1); an untrained model of the same size does not get past its first metres; and VISTA (step-length
+//! history) takes the sharp turn of evaluation world 1 to the goal.
 
 use burn::tensor::Device;
 use vista::eval::closed_loop::metrics::Outcome;
@@ -36,7 +36,7 @@ fn trial_on(
 }
 
 #[test]
-fn the_trained_model_follows_the_hallway_and_an_untrained_one_does_not() {
+fn the_trained_model_takes_the_hallway_to_the_goal_and_an_untrained_one_does_not() {
     let device = Device::flex();
     let (model, cfg, frames) = load_checkpoint(&checkpoint("sim_no_ah"), &device).unwrap();
     let opts = TrialOptions {
@@ -48,6 +48,11 @@ fn the_trained_model_follows_the_hallway_and_an_untrained_one_does_not() {
     eprintln!(
         "trained: {:?}, {:.1} m driven, {:.1} m along the route, PTN {ptn:.2}",
         r.metrics.outcome, r.metrics.path_length_m, r.metrics.progress_m
+    );
+    assert_eq!(
+        r.metrics.outcome,
+        Outcome::Success,
+        "trained, PTN {ptn:.0} %"
     );
     assert!(ptn >= 55.0, "trained PTN (2 m) {ptn:.0} %");
     assert!(
@@ -73,7 +78,7 @@ fn the_trained_model_follows_the_hallway_and_an_untrained_one_does_not() {
 
 #[test]
 fn the_trained_vista_takes_the_sharp_turn_to_the_goal() {
-    // README: 18 of 20 trials of cell A on seed 1 (trials 0 and 14 collide).
+    // README: 20 of 20 trials of cell A on seed 1.
     let device = Device::flex();
     let (model, cfg, frames) = load_checkpoint(&checkpoint("sim_vista"), &device).unwrap();
     assert!(cfg.use_action_history);
