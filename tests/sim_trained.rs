@@ -1,8 +1,9 @@
 //! The committed sim checkpoints (`checkpoints/sim/`, trained by `configs/sim_*.toml`) drive a
 //! closed-loop trial in the test suite. They pin what training reached (README, "Closed-loop
 //! benchmark"): VISTA w/o AH follows the hallway of evaluation world 0 through its turn to the
-//! goal (PTN 100 % in trial 1); an untrained model of the same size does not get past its first metres; and VISTA (step-length
-//! history) takes the sharp turn of evaluation world 1 to the goal.
+//! goal (PTN 100 % in trial 1); an untrained model of the same size does not get past its first
+//! metres; and VISTA (step-length history) takes the sharp turn of evaluation world 1 to the
+//! goal.
 
 use burn::tensor::Device;
 use vista::eval::closed_loop::metrics::Outcome;
