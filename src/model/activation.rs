@@ -12,71 +12,84 @@
 use burn::tensor::activation;
 use burn::tensor::{DType, Tensor};
 
-/// Whether `x` takes a fast path: f32 on a CPU backend, outside autodiff.
-fn fast_path<const D: usize>(x: &Tensor<D>) -> bool {
-    !x.is_autodiff() && x.dtype() == DType::F32 && crate::backend::is_cpu(&x.device())
+/// Whether `x` takes the fused ops of [`super::fused`]: f32 on flex, with or without autodiff.
+fn fused_path<const D: usize>(x: &Tensor<D>) -> bool {
+    x.dtype() == DType::F32 && x.device().inner() == burn::tensor::Device::flex()
 }
 
 /// GELU with the exact (erf) form that PyTorch's `nn.GELU()` and DINOv3 use.
 pub fn gelu<const D: usize>(x: Tensor<D>) -> Tensor<D> {
-    if !fast_path(&x) {
-        return activation::gelu(x);
+    if fused_path(&x) {
+        super::fused::gelu(x)
+    } else {
+        activation::gelu(x)
     }
-    let device = x.device();
-    let mut data = x.into_data();
-    match data.as_mut_slice::<f32>() {
-        Ok(v) => gelu_in_place(v),
-        Err(_) => return activation::gelu(Tensor::from_data(data, &device)),
-    }
-    Tensor::from_data(data, &device)
 }
 
 /// softmax(scale · x) over the last dimension, scale > 0: attention's scaled softmax. Burn's
 /// is five passes with a scalar libm `exp` (about 10 % of a cached navigation step with the
-/// scaling); on CPU inference this is one pass per row with the vectorized exp below. Under
-/// autodiff, on a GPU, or for non-f32 data it is Burn's `softmax(x · scale)`.
+/// scaling), and under autodiff five tracked ops; on flex this is one pass per row with the
+/// vectorized exp below, and one for the backward. Elsewhere it is Burn's
+/// `softmax(x · scale)`.
 pub fn scaled_softmax<const D: usize>(x: Tensor<D>, scale: f64) -> Tensor<D> {
-    if !fast_path(&x) {
-        return activation::softmax(x * scale, D - 1);
+    if fused_path(&x) && x.dims()[D - 1] > 0 {
+        super::fused::scaled_softmax(x, scale as f32)
+    } else {
+        activation::softmax(x * scale, D - 1)
     }
-    let device = x.device();
-    let n = x.dims()[D - 1];
-    let mut data = x.into_data();
-    match data.as_mut_slice::<f32>() {
-        Ok(v) if n > 0 => softmax_rows_in_place(v, n, scale as f32),
-        _ => return activation::softmax(Tensor::from_data(data, &device) * scale, D - 1),
-    }
-    Tensor::from_data(data, &device)
 }
 
-/// [`scaled_softmax`] of each row of `n` contiguous values, in place.
-pub fn softmax_rows_in_place(v: &mut [f32], n: usize, scale: f32) {
-    #[cfg(target_arch = "x86_64")]
-    {
-        if std::arch::is_x86_feature_detected!("avx512f") {
-            // SAFETY: the CPU has AVX-512F (checked just above).
-            return unsafe { softmax_avx512(v, n, scale) };
+/// `pub fn $name(args)` calling the `#[inline(always)]` generic `$body(args)`, compiled for
+/// AVX-512 and for AVX2 + FMA and picked at run time, so one branch-free body vectorizes at
+/// the widest width the CPU has.
+macro_rules! multiversion {
+    ($(#[$m:meta])* fn $name:ident($($a:ident: $t:ty),*) => $body:ident) => {
+        $(#[$m])*
+        pub fn $name($($a: $t),*) {
+            #[cfg(target_arch = "x86_64")]
+            {
+                #[target_feature(enable = "avx512f")]
+                unsafe fn avx512($($a: $t),*) {
+                    $body($($a),*)
+                }
+                #[target_feature(enable = "avx2,fma")]
+                unsafe fn avx2($($a: $t),*) {
+                    $body($($a),*)
+                }
+                if std::arch::is_x86_feature_detected!("avx512f") {
+                    // SAFETY: the CPU has AVX-512F (checked just above).
+                    return unsafe { avx512($($a),*) };
+                }
+                if std::arch::is_x86_feature_detected!("avx2")
+                    && std::arch::is_x86_feature_detected!("fma")
+                {
+                    // SAFETY: the CPU has AVX2 and FMA (checked just above).
+                    return unsafe { avx2($($a),*) };
+                }
+            }
+            $body($($a),*)
         }
-        if std::arch::is_x86_feature_detected!("avx2") && std::arch::is_x86_feature_detected!("fma")
-        {
-            // SAFETY: the CPU has AVX2 and FMA (checked just above).
-            return unsafe { softmax_avx2(v, n, scale) };
-        }
-    }
-    softmax_rows(v, n, scale)
+    };
 }
 
-#[cfg(target_arch = "x86_64")]
-#[target_feature(enable = "avx512f")]
-unsafe fn softmax_avx512(v: &mut [f32], n: usize, scale: f32) {
-    softmax_rows(v, n, scale)
-}
-
-#[cfg(target_arch = "x86_64")]
-#[target_feature(enable = "avx2,fma")]
-unsafe fn softmax_avx2(v: &mut [f32], n: usize, scale: f32) {
-    softmax_rows(v, n, scale)
-}
+multiversion!(
+    /// [`scaled_softmax`] of each row of `n` contiguous values, in place.
+    fn softmax_rows_in_place(v: &mut [f32], n: usize, scale: f32) => softmax_rows
+);
+multiversion!(
+    /// GELU of every element, in place.
+    fn gelu_in_place(v: &mut [f32]) => gelu_slice
+);
+multiversion!(
+    /// g ← g · GELU'(x), element by element.
+    fn gelu_backward_in_place(x: &[f32], g: &mut [f32]) => gelu_backward_slice
+);
+multiversion!(
+    /// The backward of [`softmax_rows_in_place`] from its output `p`: per row of `n`,
+    /// g ← scale · p ⊙ (g − Σ g ⊙ p).
+    fn softmax_backward_rows_in_place(p: &[f32], g: &mut [f32], n: usize, scale: f32)
+        => softmax_backward_rows
+);
 
 /// Lanes of the max and sum accumulators: float reductions only vectorize when written lane by
 /// lane, since the compiler may not reorder a sequential fold.
@@ -128,40 +141,53 @@ fn softmax_rows(v: &mut [f32], n: usize, scale: f32) {
     }
 }
 
-/// GELU of every element, in place.
-pub fn gelu_in_place(v: &mut [f32]) {
-    #[cfg(target_arch = "x86_64")]
-    {
-        if std::arch::is_x86_feature_detected!("avx512f") {
-            // SAFETY: the CPU has AVX-512F (checked just above).
-            return unsafe { gelu_avx512(v) };
-        }
-        if std::arch::is_x86_feature_detected!("avx2") && std::arch::is_x86_feature_detected!("fma")
-        {
-            // SAFETY: the CPU has AVX2 and FMA (checked just above).
-            return unsafe { gelu_avx2(v) };
-        }
-    }
-    gelu_slice(v)
-}
-
-#[cfg(target_arch = "x86_64")]
-#[target_feature(enable = "avx512f")]
-unsafe fn gelu_avx512(v: &mut [f32]) {
-    gelu_slice(v)
-}
-
-#[cfg(target_arch = "x86_64")]
-#[target_feature(enable = "avx2,fma")]
-unsafe fn gelu_avx2(v: &mut [f32]) {
-    gelu_slice(v)
-}
-
 /// Branch-free, so the compiler vectorizes it at whatever width the caller enables.
 #[inline(always)]
 fn gelu_slice(v: &mut [f32]) {
     for x in v.iter_mut() {
         *x = gelu_one(*x);
+    }
+}
+
+#[inline(always)]
+fn gelu_backward_slice(x: &[f32], g: &mut [f32]) {
+    for (&x, g) in x.iter().zip(g.iter_mut()) {
+        *g *= gelu_derivative(x);
+    }
+}
+
+/// GELU'(x) = Φ(x) + x·φ(x); exactly 0 below −10 and 1 above 10 (the true value is within
+/// 1e−21 of those there), so ±∞ give 0 and 1, not NaN; NaN stays NaN.
+#[inline(always)]
+fn gelu_derivative(x: f32) -> f32 {
+    const INV_SQRT_2PI: f32 = 0.398_942_3;
+    let cdf = 0.5 * (1.0 + erf(x * std::f32::consts::FRAC_1_SQRT_2));
+    let d = cdf + x * (INV_SQRT_2PI * exp(-0.5 * x * x));
+    let d = if x < -10.0 { 0.0 } else { d };
+    if x > 10.0 {
+        1.0
+    } else {
+        d
+    }
+}
+
+#[inline(always)]
+fn softmax_backward_rows(p: &[f32], g: &mut [f32], n: usize, scale: f32) {
+    for (p, g) in p.chunks_exact(n).zip(g.chunks_exact_mut(n)) {
+        let mut acc = [0.0f32; LANES];
+        let (mut pc, mut gc) = (p.chunks_exact(LANES), g.chunks_exact(LANES));
+        for (p, g) in (&mut pc).zip(&mut gc) {
+            for l in 0..LANES {
+                acc[l] += p[l] * g[l];
+            }
+        }
+        let mut dot: f32 = acc.iter().sum();
+        for (p, g) in pc.remainder().iter().zip(gc.remainder()) {
+            dot += p * g;
+        }
+        for (p, g) in p.iter().zip(g.iter_mut()) {
+            *g = scale * (p * (*g - dot));
+        }
     }
 }
 
@@ -288,8 +314,8 @@ mod tests {
             for ((a, r), b) in ours.iter().zip(&reference).zip(&ad) {
                 assert!((a - r).abs() <= 1e-6 + 2e-6 * r, "n {n}: {a} vs Burn's {r}");
                 assert!(
-                    (b - r).abs() <= 1e-6 * r,
-                    "the autodiff path is Burn's: {b} vs {r}"
+                    (b - r).abs() <= 1e-6 + 2e-6 * r,
+                    "n {n}, autodiff: {b} vs Burn's {r}"
                 );
             }
             for row in ours.chunks(n) {
@@ -303,8 +329,105 @@ mod tests {
         assert!(v[3..].iter().all(|x| x.is_nan()), "{v:?}");
     }
 
-    /// The tensor entry point takes the fast path on flex inference and Burn's under autodiff,
-    /// with the same values, shape and device.
+    /// Gradients of `sum(w ⊙ f(x))` through the fused op and through Burn's own ops, on flex
+    /// with autodiff.
+    fn grads_both(
+        x: Vec<f32>,
+        shape: [usize; 3],
+        fused: impl Fn(Tensor<3>) -> Tensor<3>,
+        burns: impl Fn(Tensor<3>) -> Tensor<3>,
+    ) -> (Vec<f32>, Vec<f32>, Vec<f32>, Vec<f32>) {
+        let device = Device::flex().autodiff();
+        let mut rng = crate::rng::SplitMix64::new(11);
+        let n: usize = shape.iter().product();
+        let w: Vec<f32> = (0..n).map(|_| rng.uniform(-1.0, 1.0) as f32).collect();
+        let w = Tensor::<3>::from_data(burn::tensor::TensorData::new(w, shape), &device);
+        let run = |f: &dyn Fn(Tensor<3>) -> Tensor<3>| {
+            let x =
+                Tensor::<3>::from_data(burn::tensor::TensorData::new(x.clone(), shape), &device)
+                    .require_grad();
+            let y = f(x.clone());
+            let g = (y.clone() * w.clone()).sum().backward();
+            let grad = x.grad(&g).expect("x has a gradient");
+            (
+                y.inner().into_data().try_to_vec::<f32>().unwrap(),
+                grad.into_data().try_to_vec::<f32>().unwrap(),
+            )
+        };
+        let (ya, ga) = run(&fused);
+        let (yb, gb) = run(&burns);
+        (ya, ga, yb, gb)
+    }
+
+    /// The fused GELU under autodiff against Burn's GELU (libm `erff`) on flex: values and
+    /// gradients over [−12, 12], both tails included.
+    #[test]
+    fn fused_gelu_gradients_match_burns() {
+        let shape = [3, 7, 41];
+        let n: usize = shape.iter().product();
+        let x: Vec<f32> = (0..n)
+            .map(|i| -12.0 + 24.0 * i as f32 / (n - 1) as f32)
+            .collect();
+        let (ya, ga, yb, gb) = grads_both(x.clone(), shape, gelu, activation::gelu);
+        for (i, &x) in x.iter().enumerate() {
+            let tol = 2e-7 * (1.0 + x.abs());
+            assert!(
+                (ya[i] - yb[i]).abs() <= tol,
+                "gelu({x}): {} vs {}",
+                ya[i],
+                yb[i]
+            );
+            assert!(
+                (ga[i] - gb[i]).abs() <= 1e-6,
+                "gelu'({x}) · w: {} vs Burn's {}",
+                ga[i],
+                gb[i]
+            );
+        }
+        let mut g = [1.0f32; 5];
+        gelu_backward_in_place(
+            &[f32::NEG_INFINITY, f32::INFINITY, f32::NAN, 0.0, 1.0],
+            &mut g,
+        );
+        assert_eq!(&g[..2], &[0.0, 1.0]);
+        assert!(g[2].is_nan());
+        assert_eq!(g[3], 0.5);
+        assert!((g[4] - 1.083_315_5).abs() < 1e-6, "gelu'(1) = {}", g[4]);
+    }
+
+    /// The fused scaled softmax under autodiff against Burn's `softmax(x · scale)` (five tracked
+    /// ops): values and gradients, rows shorter and longer than the lanes.
+    #[test]
+    fn fused_softmax_gradients_match_burns() {
+        for (shape, scale) in [([2, 3, 5], 1.0), ([2, 4, 37], 0.125), ([1, 2, 222], 0.3)] {
+            let n: usize = shape.iter().product();
+            let mut rng = crate::rng::SplitMix64::new(5);
+            let x: Vec<f32> = (0..n).map(|_| rng.uniform(-8.0, 8.0) as f32).collect();
+            let (ya, ga, yb, gb) = grads_both(
+                x,
+                shape,
+                |t| scaled_softmax(t, scale),
+                |t| activation::softmax(t * scale, 2),
+            );
+            for i in 0..n {
+                assert!(
+                    (ya[i] - yb[i]).abs() <= 1e-6 + 2e-6 * yb[i],
+                    "{} vs {}",
+                    ya[i],
+                    yb[i]
+                );
+                assert!(
+                    (ga[i] - gb[i]).abs() <= 1e-6 + 1e-5 * gb[i].abs(),
+                    "{shape:?}: gradient {} vs Burn's {}",
+                    ga[i],
+                    gb[i]
+                );
+            }
+        }
+    }
+
+    /// The tensor entry point gives the same values with and without autodiff, with the same
+    /// shape, and keeps the autodiff flag.
     #[test]
     fn tensor_gelu_agrees_with_and_without_autodiff() {
         let device = Device::flex();

@@ -5,6 +5,7 @@ pub mod action_history;
 pub mod activation;
 pub mod decoder;
 pub mod dinov3;
+pub mod fused;
 pub mod pretrained;
 pub mod projector;
 pub mod vista;

@@ -47,7 +47,9 @@ pub fn rel_err(a: &[f32], b: &[f32]) -> f64 {
 
 /// Two trainer steps (loss, gradients by name) agree: the total loss within 1e-5 (relative,
 /// at least absolute), the same parameters, and every gradient within 1e-4 of the largest
-/// |value| of the expected one. `what` names the case in the message.
+/// |value| of the expected one, or of 1e-3 of the step's largest gradient if that is more: a
+/// gradient that is zero in exact arithmetic (an attention key bias's, since the softmax
+/// ignores a constant per row) is summation noise of its terms. `what` names the case.
 pub fn assert_same_step(
     what: &str,
     (loss, grads): &(vista::train::loss::LossOutput, vista::train::optim::GradMap),
@@ -64,9 +66,15 @@ pub fn assert_same_step(
         want.keys().collect::<Vec<_>>(),
         "{what}"
     );
+    let largest = want
+        .values()
+        .map(|w| host(w).iter().fold(0.0f32, |m, v| m.max(v.abs())))
+        .fold(0.0f32, f32::max);
     for (name, g) in grads {
         let (g, w) = (host(g), host(&want[name]));
-        let scale = w.iter().fold(1e-6f32, |m, v| m.max(v.abs()));
+        let scale = w
+            .iter()
+            .fold((1e-3 * largest).max(1e-9), |m, v| m.max(v.abs()));
         let worst = max_abs_diff(&g, &w);
         assert!(
             worst <= 1e-4 * scale,
