@@ -13,7 +13,7 @@ use burn::tensor::activation;
 use burn::tensor::{DType, Tensor};
 
 /// Whether `x` takes the fused ops of [`super::fused`]: f32 on flex, with or without autodiff.
-fn fused_path<const D: usize>(x: &Tensor<D>) -> bool {
+pub(super) fn fused_path<const D: usize>(x: &Tensor<D>) -> bool {
     x.dtype() == DType::F32 && x.device().inner() == burn::tensor::Device::flex()
 }
 
@@ -187,6 +187,41 @@ fn softmax_backward_rows(p: &[f32], g: &mut [f32], n: usize, scale: f32) {
         }
         for (p, g) in p.iter().zip(g.iter_mut()) {
             *g = scale * (p * (*g - dot));
+        }
+    }
+}
+
+multiversion!(
+    /// Rotary embedding of tokens `v` (row-aligned with `cos` and `sin`): within each block,
+    /// `[a, b]` → `[a·cos − b·sin, b·cos + a·sin]`, the arithmetic of
+    /// `x·cos + rotate_half(x)·sin`; `transpose` maps a gradient back through it.
+    fn rope_in_place(v: &mut [f32], cos: &[f32], sin: &[f32], block: usize, transpose: bool)
+        => rope_tokens
+);
+
+#[inline(always)]
+fn rope_tokens(v: &mut [f32], cos: &[f32], sin: &[f32], block: usize, transpose: bool) {
+    let h = block / 2;
+    for ((v, c), s) in v
+        .chunks_exact_mut(block)
+        .zip(cos.chunks_exact(block))
+        .zip(sin.chunks_exact(block))
+    {
+        let (a, b) = v.split_at_mut(h);
+        let (ca, cb) = c.split_at(h);
+        let (sa, sb) = s.split_at(h);
+        if transpose {
+            for i in 0..h {
+                let (x, y) = (a[i], b[i]);
+                a[i] = x * ca[i] + y * sb[i];
+                b[i] = y * cb[i] - x * sa[i];
+            }
+        } else {
+            for i in 0..h {
+                let (x, y) = (a[i], b[i]);
+                a[i] = x * ca[i] - y * sa[i];
+                b[i] = y * cb[i] + x * sb[i];
+            }
         }
     }
 }

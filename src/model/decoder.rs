@@ -108,6 +108,9 @@ impl ImageRope {
 
     pub fn apply(&self, x: Tensor<4>) -> Tensor<4> {
         let [b, h, n, d] = x.dims();
+        if super::activation::fused_path(&x) {
+            return super::fused::rope(x, &self.cos, &self.sin, 0, d / 2);
+        }
         let img = x.clone().slice([0..b, 0..h, 0..self.n_img, 0..d]);
         let rest = x.slice([0..b, 0..h, self.n_img..n, 0..d]);
         let img = img.clone() * self.cos.clone() + Self::rotate(img) * self.sin.clone();

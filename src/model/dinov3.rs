@@ -341,6 +341,9 @@ struct Rope {
 impl Rope {
     fn apply(&self, x: Tensor<4>) -> Tensor<4> {
         let [b, h, n, d] = x.dims();
+        if super::activation::fused_path(&x) {
+            return super::fused::rope(x, &self.cos, &self.sin, self.prefix, d);
+        }
         let prefix = x.clone().slice([0..b, 0..h, 0..self.prefix, 0..d]);
         let patches = x.slice([0..b, 0..h, self.prefix..n, 0..d]);
         let rotated = patches.clone() * self.cos.clone() + rotate_half(patches) * self.sin.clone();
@@ -349,13 +352,29 @@ impl Rope {
 }
 
 impl Layer {
-    fn forward(&self, x: Tensor<3>, rope: &Rope) -> Tensor<3> {
+    /// With `shards` > 1 the MLP half (two thirds of the layer's work, and per token) runs on
+    /// up to that many threads over contiguous token ranges: the navigation step encodes one
+    /// new frame, where splitting images leaves every core but one idle.
+    fn forward(&self, x: Tensor<3>, rope: &Rope, shards: usize) -> Tensor<3> {
         let a = self.attention.forward(self.norm1.forward(x.clone()), rope);
         let x = x + self.layer_scale1.forward(a);
-        let m = self.mlp.down_proj.forward(gelu(
-            self.mlp.up_proj.forward(self.norm2.forward(x.clone())),
-        ));
-        x + self.layer_scale2.forward(m)
+        let mlp = |x: Tensor<3>| {
+            let m = self.mlp.down_proj.forward(gelu(
+                self.mlp.up_proj.forward(self.norm2.forward(x.clone())),
+            ));
+            x + self.layer_scale2.forward(m)
+        };
+        let [b, n, c] = x.dims();
+        let ranges = super::vista::row_shards(n, shards);
+        if ranges.len() < 2 {
+            return mlp(x);
+        }
+        use rayon::prelude::*;
+        let parts: Vec<Tensor<3>> = ranges
+            .into_par_iter()
+            .map(|r| mlp(x.clone().slice([0..b, r, 0..c])))
+            .collect();
+        Tensor::cat(parts, 1)
     }
 }
 
@@ -372,7 +391,23 @@ impl Dinov3 {
         &self,
         pixels: Tensor<4>,
         coord_scale: f64,
+        hidden: Option<&mut Vec<Tensor<3>>>,
+    ) -> EncoderOutput {
+        self.run(pixels, coord_scale, hidden, 1)
+    }
+
+    /// [`Self::forward`] with each layer's per-token half split over up to `shards` threads
+    /// (the same numbers: every token's MLP is computed alone either way).
+    pub fn forward_token_sharded(&self, pixels: Tensor<4>, shards: usize) -> EncoderOutput {
+        self.run(pixels, 1.0, None, shards)
+    }
+
+    fn run(
+        &self,
+        pixels: Tensor<4>,
+        coord_scale: f64,
         mut hidden: Option<&mut Vec<Tensor<3>>>,
+        shards: usize,
     ) -> EncoderOutput {
         let [b, _c, hh, ww] = pixels.dims();
         let p = self.patch_size;
@@ -406,7 +441,7 @@ impl Dinov3 {
             prefix: 1 + nreg,
         };
         for layer in &self.layer {
-            x = layer.forward(x, &rope);
+            x = layer.forward(x, &rope, shards);
             if let Some(h) = hidden.as_deref_mut() {
                 h.push(x.clone());
             }
@@ -489,6 +524,34 @@ pub fn seeded_hf_weights(
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    /// Splitting each layer's MLP over token ranges gives the one-thread encoder's tokens.
+    #[test]
+    fn token_sharded_encoder_matches_the_plain_one() {
+        let device = Device::flex();
+        let cfg = Dinov3Config {
+            hidden_size: 32,
+            num_hidden_layers: 2,
+            num_attention_heads: 2,
+            intermediate_size: 64,
+            ..Default::default()
+        };
+        let model = cfg.init(&device);
+        let mut rng = crate::rng::SplitMix64::new(3);
+        let px: Vec<f32> = (0..3 * 48 * 32)
+            .map(|_| rng.uniform(-1.0, 1.0) as f32)
+            .collect();
+        let pixels = Tensor::<4>::from_data(TensorData::new(px, [1, 3, 48, 32]), &device);
+        let host = |o: EncoderOutput| o.last_hidden_state.into_data().try_to_vec::<f32>().unwrap();
+        let plain = host(model.forward(pixels.clone()));
+        for shards in [2, 3] {
+            let split = host(model.forward_token_sharded(pixels.clone(), shards));
+            assert_eq!(split.len(), plain.len());
+            for (a, b) in split.iter().zip(&plain) {
+                assert!((a - b).abs() <= 1e-6, "{shards} shards: {a} vs {b}");
+            }
+        }
+    }
 
     /// The inference path (the vectorized softmax) and the autodiff path (Burn's ops) agree, on
     /// the strided `[B, H, N, Dh]` views that `split_heads` hands them.

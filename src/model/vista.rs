@@ -392,7 +392,9 @@ impl Vista {
         let [n, c, h, w] = images.dims();
         let ranges = row_shards(n, shards);
         if ranges.len() == 1 {
-            return self.encode_frames(images, 1.0);
+            // One image (the navigation step's new frame): split its tokens instead.
+            let enc = self.encoder.forward_token_sharded(images, shards);
+            return self.project(enc.patch_tokens(), enc.grid);
         }
         let parts: Vec<FrameTokens> = ranges
             .into_par_iter()
