@@ -124,6 +124,35 @@ impl SelfAttention {
     pub fn forward(&self, x: Tensor<3>, rope: &ImageRope, dropout: &Dropout) -> Tensor<3> {
         let h = self.num_heads;
         let q = rope.apply(split_heads(self.q_proj.forward(x.clone()), h));
+        self.attend(q, x, rope, dropout)
+    }
+
+    /// The outputs of the last `keep` tokens only, which must come after the image tokens (so
+    /// their queries are not rotated); keys and values are every token's, as in
+    /// [`Self::forward`], so these rows are its rows.
+    pub fn forward_tail(
+        &self,
+        x: Tensor<3>,
+        keep: usize,
+        rope: &ImageRope,
+        dropout: &Dropout,
+    ) -> Tensor<3> {
+        let [b, n, d] = x.dims();
+        assert!(
+            keep <= n && n - keep >= rope.n_img,
+            "the kept tokens {}..{n} overlap the {} image tokens",
+            n - keep,
+            rope.n_img
+        );
+        let tail = x.clone().slice([0..b, n - keep..n, 0..d]);
+        let q = split_heads(self.q_proj.forward(tail), self.num_heads);
+        self.attend(q, x, rope, dropout)
+    }
+
+    /// Attention of the queries `q` `[B, H, M, Dh]` over the keys and values of `x`, through
+    /// the output projection.
+    fn attend(&self, q: Tensor<4>, x: Tensor<3>, rope: &ImageRope, dropout: &Dropout) -> Tensor<3> {
+        let h = self.num_heads;
         let k = rope.apply(split_heads(self.k_proj.forward(x.clone()), h));
         let v = split_heads(self.v_proj.forward(x), h);
         let out = if dropout.prob > 0.0 && v.is_autodiff() {
@@ -154,7 +183,21 @@ impl DecoderLayer {
         let a = self
             .attention
             .forward(self.norm1.forward(x.clone()), rope, d);
-        let x = x + d.forward(a);
+        self.feed_forward(x + d.forward(a))
+    }
+
+    /// [`Self::forward`]'s rows for the last `keep` tokens (see [`SelfAttention::forward_tail`]).
+    pub fn forward_tail(&self, x: Tensor<3>, keep: usize, rope: &ImageRope) -> Tensor<3> {
+        let d = &self.dropout;
+        let [b, n, c] = x.dims();
+        let a = self
+            .attention
+            .forward_tail(self.norm1.forward(x.clone()), keep, rope, d);
+        self.feed_forward(x.slice([0..b, n - keep..n, 0..c]) + d.forward(a))
+    }
+
+    fn feed_forward(&self, x: Tensor<3>) -> Tensor<3> {
+        let d = &self.dropout;
         let hidden = d.forward(gelu(self.mlp.fc1.forward(self.norm2.forward(x.clone()))));
         x + d.forward(self.mlp.fc2.forward(hidden))
     }
@@ -232,5 +275,77 @@ impl Decoder {
     /// `rope` was built for. No final norm (as the paper's decoder).
     pub fn forward(&self, tokens: Tensor<3>, rope: &ImageRope) -> Tensor<3> {
         self.layers.iter().fold(tokens, |x, l| l.forward(x, rope))
+    }
+
+    /// [`Self::forward`]'s outputs of the last `keep` tokens `[B, keep, d]` (the readout
+    /// tokens, all the heads read). The last layer computes only those rows: its queries,
+    /// output projection and feed-forward for the other tokens feed nothing, and skipping them
+    /// saves about a seventh of the decoder's work at the paper's six layers.
+    pub fn forward_tail(&self, tokens: Tensor<3>, keep: usize, rope: &ImageRope) -> Tensor<3> {
+        match self.layers.split_last() {
+            None => {
+                let [b, n, d] = tokens.dims();
+                tokens.slice([0..b, n - keep..n, 0..d])
+            }
+            Some((last, rest)) => {
+                let x = rest.iter().fold(tokens, |x, l| l.forward(x, rope));
+                last.forward_tail(x, keep, rope)
+            }
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// The readout-only last layer gives the full decoder's last rows, with and without
+    /// autodiff, and the same gradient into the tokens.
+    #[test]
+    fn the_tail_is_the_full_decoders_last_rows() {
+        for device in [Device::flex(), Device::flex().autodiff()] {
+            let cfg = DecoderConfig {
+                frames: 3,
+                d_model: 32,
+                num_heads: 4,
+                num_layers: 2,
+                ff_mult: 4,
+                dropout: 0.0,
+                rope_base: 100.0,
+            };
+            let dec = cfg.init(&device);
+            let grid = (2, 3);
+            let (b, n) = (2, 3 * 6 + 4);
+            let mut rng = crate::rng::SplitMix64::new(4);
+            let v: Vec<f32> = (0..b * n * 32)
+                .map(|_| rng.uniform(-1.0, 1.0) as f32)
+                .collect();
+            let x = Tensor::<3>::from_data(TensorData::new(v, [b, n, 32]), &device);
+            let rope = dec.image_rope(3, grid, 32, &device);
+            let run = |tail: bool| {
+                let x = if device.is_autodiff() {
+                    x.clone().require_grad()
+                } else {
+                    x.clone()
+                };
+                let y = if tail {
+                    dec.forward_tail(x.clone(), 2, &rope)
+                } else {
+                    dec.forward(x.clone(), &rope).slice([0..b, n - 2..n, 0..32])
+                };
+                let grad = if device.is_autodiff() {
+                    let g = y.clone().sum().backward();
+                    x.grad(&g).unwrap().into_data().try_to_vec::<f32>().unwrap()
+                } else {
+                    vec![]
+                };
+                (y.into_data().try_to_vec::<f32>().unwrap(), grad)
+            };
+            let ((ya, ga), (yb, gb)) = (run(true), run(false));
+            assert_eq!(ya.len(), b * 2 * 32);
+            for (a, e) in ya.iter().zip(&yb).chain(ga.iter().zip(&gb)) {
+                assert!((a - e).abs() <= 1e-5, "{a} vs {e}");
+            }
+        }
     }
 }

@@ -480,14 +480,10 @@ impl Vista {
         }
         seq.push(self.readout.weight.val().unsqueeze::<3>().expand([b, 2, d]));
         let x = Tensor::cat(seq, 1);
-        let n = x.dims()[1];
         let rope = self.decoder.image_rope(f, grid, d, &device);
-        let out = self.decoder.forward(x, &rope);
-        let dist_tok = out
-            .clone()
-            .slice([0..b, n - 2..n - 1, 0..d])
-            .reshape([b, d]);
-        let act_tok = out.slice([0..b, n - 1..n, 0..d]).reshape([b, d]);
+        let out = self.decoder.forward_tail(x, 2, &rope);
+        let dist_tok = out.clone().slice([0..b, 0..1, 0..d]).reshape([b, d]);
+        let act_tok = out.slice([0..b, 1..2, 0..d]).reshape([b, d]);
         let distance = self.distance_head.forward(dist_tok).reshape([b]);
         let raw = self
             .action_head
