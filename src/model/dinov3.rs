@@ -321,7 +321,45 @@ pub fn merge_heads(x: Tensor<4>) -> Tensor<3> {
 }
 
 impl Attention {
-    fn forward(&self, x: Tensor<3>, rope: &Rope) -> Tensor<3> {
+    /// With `shards` > 1, the heads are split into up to that many groups, each on its own
+    /// thread from its columns of the q, k, v projections to its rows of the output projection
+    /// (the tensor-parallel split of attention); the groups' partial outputs add up to the
+    /// one-thread output, up to float summation order.
+    fn forward(&self, x: Tensor<3>, rope: &Rope, shards: usize) -> Tensor<3> {
+        let groups = super::vista::row_shards(self.num_heads, shards);
+        if groups.len() < 2 {
+            return self.forward_all(x, rope);
+        }
+        use burn::tensor::module::linear;
+        use rayon::prelude::*;
+        let [_, _, c] = x.dims();
+        let dh = c / self.num_heads;
+        let columns = |l: &Linear, cols: std::ops::Range<usize>| {
+            let w = l.weight.val().slice([0..c, cols.clone()]);
+            linear(x.clone(), w, l.bias.as_ref().map(|b| b.val().slice([cols])))
+        };
+        let parts: Vec<Tensor<3>> = groups
+            .into_par_iter()
+            .map(|heads| {
+                let (n, cols) = (heads.len(), heads.start * dh..heads.end * dh);
+                let q = split_heads(columns(&self.q_proj, cols.clone()), n);
+                let k = split_heads(columns(&self.k_proj, cols.clone()), n);
+                let v = split_heads(columns(&self.v_proj, cols.clone()), n);
+                let o = merge_heads(attention_core(rope.apply(q), rope.apply(k), v));
+                linear(o, self.o_proj.weight.val().slice([cols, 0..c]), None)
+            })
+            .collect();
+        let out = parts
+            .into_iter()
+            .reduce(|a, b| a + b)
+            .expect("at least two head groups");
+        match &self.o_proj.bias {
+            Some(b) => out + b.val().unsqueeze::<3>(),
+            None => out,
+        }
+    }
+
+    fn forward_all(&self, x: Tensor<3>, rope: &Rope) -> Tensor<3> {
         let h = self.num_heads;
         let q = split_heads(self.q_proj.forward(x.clone()), h);
         let k = split_heads(self.k_proj.forward(x.clone()), h);
@@ -352,11 +390,14 @@ impl Rope {
 }
 
 impl Layer {
-    /// With `shards` > 1 the MLP half (two thirds of the layer's work, and per token) runs on
-    /// up to that many threads over contiguous token ranges: the navigation step encodes one
-    /// new frame, where splitting images leaves every core but one idle.
+    /// With `shards` > 1 the attention runs on up to that many threads over groups of heads
+    /// ([`Attention::forward`]) and the MLP (two thirds of the layer's work, and per token)
+    /// over contiguous token ranges: the navigation step encodes one new frame, where
+    /// splitting images leaves every core but one idle.
     fn forward(&self, x: Tensor<3>, rope: &Rope, shards: usize) -> Tensor<3> {
-        let a = self.attention.forward(self.norm1.forward(x.clone()), rope);
+        let a = self
+            .attention
+            .forward(self.norm1.forward(x.clone()), rope, shards);
         let x = x + self.layer_scale1.forward(a);
         let mlp = |x: Tensor<3>| {
             let m = self.mlp.down_proj.forward(gelu(
@@ -396,9 +437,9 @@ impl Dinov3 {
         self.run(pixels, coord_scale, hidden, 1)
     }
 
-    /// [`Self::forward`] with each layer's per-token half split over up to `shards` threads
-    /// (the same numbers: every token's MLP is computed alone either way).
-    pub fn forward_token_sharded(&self, pixels: Tensor<4>, shards: usize) -> EncoderOutput {
+    /// [`Self::forward`] with each layer split over up to `shards` threads: heads for the
+    /// attention, tokens for the MLP (the same numbers up to float summation order).
+    pub fn forward_sharded(&self, pixels: Tensor<4>, shards: usize) -> EncoderOutput {
         self.run(pixels, 1.0, None, shards)
     }
 
@@ -525,9 +566,10 @@ pub fn seeded_hf_weights(
 mod tests {
     use super::*;
 
-    /// Splitting each layer's MLP over token ranges gives the one-thread encoder's tokens.
+    /// Splitting each layer over head groups and token ranges gives the one-thread encoder's
+    /// tokens.
     #[test]
-    fn token_sharded_encoder_matches_the_plain_one() {
+    fn sharded_encoder_matches_the_plain_one() {
         let device = Device::flex();
         let cfg = Dinov3Config {
             hidden_size: 32,
@@ -545,10 +587,10 @@ mod tests {
         let host = |o: EncoderOutput| o.last_hidden_state.into_data().try_to_vec::<f32>().unwrap();
         let plain = host(model.forward(pixels.clone()));
         for shards in [2, 3] {
-            let split = host(model.forward_token_sharded(pixels.clone(), shards));
+            let split = host(model.forward_sharded(pixels.clone(), shards));
             assert_eq!(split.len(), plain.len());
             for (a, b) in split.iter().zip(&plain) {
-                assert!((a - b).abs() <= 1e-6, "{shards} shards: {a} vs {b}");
+                assert!((a - b).abs() <= 1e-5, "{shards} shards: {a} vs {b}");
             }
         }
     }

@@ -392,8 +392,8 @@ impl Vista {
         let [n, c, h, w] = images.dims();
         let ranges = row_shards(n, shards);
         if ranges.len() == 1 {
-            // One image (the navigation step's new frame): split its tokens instead.
-            let enc = self.encoder.forward_token_sharded(images, shards);
+            // One image (the navigation step's new frame): split each layer instead.
+            let enc = self.encoder.forward_sharded(images, shards);
             return self.project(enc.patch_tokens(), enc.grid);
         }
         let parts: Vec<FrameTokens> = ranges
