@@ -1,13 +1,12 @@
-//! Exact GELU, x·Φ(x), and attention's scaled softmax, with fast paths for CPU inference.
+//! Exact GELU, x·Φ(x), attention's scaled softmax and the rotary embedding: the kernels, and
+//! the entry points that pick them.
 //!
-//! Burn computes GELU as five element-wise passes around flex's `erf`, a scalar libm call per
-//! element: about 10 % of a cached navigation step in `perf` (and 15 % of a frozen-encoder
-//! training step while the feature cache fills, of which only the encoder's share is
-//! inference). Outside autodiff on a CPU device this computes it in one pass over the tensor's
-//! data instead, with an erf whose every operation vectorizes (AVX-512 or AVX2 when the CPU has
-//! them, picked at run time). The softmax gets the same treatment with the same exp. Under
-//! autodiff, on a GPU, or for non-f32 data, Burn's own ops run, so training gradients and the
-//! wgpu path are unchanged.
+//! flex computes GELU with a scalar libm `erf` per element (about 10 % of a cached navigation
+//! step in `perf`), its softmax with a scalar `exp`, and under autodiff the softmax and RoPE
+//! as chains of tracked ops. The kernels here are one pass each, with an erf and an exp whose
+//! every operation vectorizes (AVX-512 or AVX2 when the CPU has them, picked at run time), and
+//! each has its backward. On flex, with or without autodiff, they run as custom Burn ops
+//! ([`super::fused`]); on wgpu, ndarray, or for non-f32 data, Burn's own ops run.
 
 use burn::tensor::activation;
 use burn::tensor::{DType, Tensor};
