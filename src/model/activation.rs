@@ -38,6 +38,78 @@ pub fn scaled_softmax<const D: usize>(x: Tensor<D>, scale: f64) -> Tensor<D> {
     }
 }
 
+/// The rotary embedding of the encoder and the decoder: tokens `start..start + rows` of
+/// `[B, H, N, Dh]` queries or keys rotated within each block of `block` dims, split in halves
+/// (`x·cos + rotate_half(x)·sin` per block), the other tokens as they are. The encoder rotates
+/// its patch tokens after the prefix with one block per head; the decoder its image tokens
+/// first, with two blocks (rows, then columns).
+pub struct Rotary {
+    cos: Tensor<4>,
+    sin: Tensor<4>,
+    start: usize,
+    block: usize,
+}
+
+impl Rotary {
+    /// `cos` and `sin`: `rows × head_dim` values, one row per rotated token.
+    pub fn new(
+        cos: Vec<f32>,
+        sin: Vec<f32>,
+        head_dim: usize,
+        start: usize,
+        block: usize,
+        device: &burn::tensor::Device,
+    ) -> Self {
+        let rows = cos.len() / head_dim;
+        let table = |v: Vec<f32>| {
+            Tensor::<4>::from_data(
+                burn::tensor::TensorData::new(v, [1, 1, rows, head_dim]),
+                device,
+            )
+        };
+        Self {
+            cos: table(cos),
+            sin: table(sin),
+            start,
+            block,
+        }
+    }
+
+    /// Tokens rotated.
+    pub fn rows(&self) -> usize {
+        self.cos.dims()[2]
+    }
+
+    pub fn apply(&self, x: Tensor<4>) -> Tensor<4> {
+        if fused_path(&x) {
+            super::fused::rope(x, &self.cos, &self.sin, self.start, self.block)
+        } else {
+            self.composed(x)
+        }
+    }
+
+    /// [`Self::apply`] in Burn's own ops (wgpu, ndarray, non-f32).
+    pub(super) fn composed(&self, x: Tensor<4>) -> Tensor<4> {
+        let [b, h, n, d] = x.dims();
+        let (start, end) = (self.start, self.start + self.rows());
+        let rot = x.clone().slice([0..b, 0..h, start..end, 0..d]);
+        let blocks = rot
+            .clone()
+            .reshape([b, h, end - start, d / self.block, self.block]);
+        let half = super::dinov3::rotate_half(blocks).reshape([b, h, end - start, d]);
+        let rot = rot * self.cos.clone() + half * self.sin.clone();
+        let mut parts = Vec::with_capacity(3);
+        if start > 0 {
+            parts.push(x.clone().slice([0..b, 0..h, 0..start, 0..d]));
+        }
+        parts.push(rot);
+        if end < n {
+            parts.push(x.slice([0..b, 0..h, end..n, 0..d]));
+        }
+        Tensor::cat(parts, 2)
+    }
+}
+
 /// `pub fn $name(args)` calling the `#[inline(always)]` generic `$body(args)`, compiled for
 /// AVX-512 and for AVX2 + FMA and picked at run time, so one branch-free body vectorizes at
 /// the widest width the CPU has.
@@ -456,6 +528,43 @@ mod tests {
                     ga[i],
                     gb[i]
                 );
+            }
+        }
+    }
+
+    /// The fused rotary embedding against [`Rotary::composed`] (Burn's own ops), on flex with
+    /// autodiff: values, and gradients of sum(w ⊙ y), for the encoder's layout (prefix tokens,
+    /// one block per head) and the decoder's (image tokens first, two blocks per head), on the
+    /// strided `[B, H, N, Dh]` view of `[B, N, H, Dh]` that `split_heads` hands over.
+    #[test]
+    fn fused_rope_matches_the_composed_ops() {
+        let device = Device::flex().autodiff();
+        let mut rng = crate::rng::SplitMix64::new(9);
+        let mut rand =
+            |n: usize| -> Vec<f32> { (0..n).map(|_| rng.uniform(-2.0, 2.0) as f32).collect() };
+        for (start, m, extra, block) in [(5, 12, 0, 16), (0, 9, 6, 8)] {
+            let (b, h, d) = (2, 3, 16);
+            let n = start + m + extra;
+            let rot = Rotary::new(rand(m * d), rand(m * d), d, start, block, &device);
+            let tensor = |v: Vec<f32>, shape: [usize; 4]| {
+                Tensor::<4>::from_data(burn::tensor::TensorData::new(v, shape), &device)
+            };
+            let w = tensor(rand(b * h * n * d), [b, h, n, d]);
+            let x = tensor(rand(b * n * h * d), [b, n, h, d]);
+            let run = |f: &dyn Fn(Tensor<4>) -> Tensor<4>| {
+                let x = x.clone().require_grad();
+                let y = f(x.clone().swap_dims(1, 2));
+                let g = (y.clone() * w.clone()).sum().backward();
+                (
+                    y.inner().into_data().try_to_vec::<f32>().unwrap(),
+                    x.grad(&g).unwrap().into_data().try_to_vec::<f32>().unwrap(),
+                )
+            };
+            let (ya, ga) = run(&|x| rot.apply(x));
+            let (yb, gb) = run(&|x| rot.composed(x));
+            assert_eq!(ya.len(), b * h * n * d);
+            for (a, e) in ya.iter().zip(&yb).chain(ga.iter().zip(&gb)) {
+                assert!((a - e).abs() <= 1e-6, "block {block}: {a} vs {e}");
             }
         }
     }

@@ -6,9 +6,9 @@ use burn::nn::{
     Dropout, DropoutConfig, Embedding, EmbeddingConfig, LayerNorm, LayerNormConfig, Linear,
     LinearConfig,
 };
-use burn::tensor::{Device, Tensor, TensorData};
+use burn::tensor::{Device, Tensor};
 
-use super::activation::{gelu, scaled_softmax};
+use super::activation::{gelu, scaled_softmax, Rotary};
 use super::dinov3::{attention_core, merge_heads, split_heads};
 
 #[derive(Module, Debug)]
@@ -73,48 +73,25 @@ pub fn rope2d_tables(
     (cos, sin)
 }
 
-/// Rotation applied to the first `n_img` tokens of `[B, H, N, Dh]` queries or keys.
+/// Rotation applied to the first `n_img` tokens of `[B, H, N, Dh]` queries or keys: rows in
+/// the first half of each head's dims, columns in the second.
 pub struct ImageRope {
-    cos: Tensor<4>,
-    sin: Tensor<4>,
+    rotary: Rotary,
     n_img: usize,
 }
 
 impl ImageRope {
     /// `positions`: (row, col) of each image token, in sequence order.
     pub fn new(positions: &[(usize, usize)], head_dim: usize, base: f64, device: &Device) -> Self {
-        let n = positions.len();
         let (cos, sin) = rope2d_tables(positions, head_dim, base);
-        let t = |v: Vec<f32>| {
-            Tensor::<2>::from_data(TensorData::new(v, [n, head_dim]), device)
-                .reshape([1, 1, n, head_dim])
-        };
         Self {
-            cos: t(cos),
-            sin: t(sin),
-            n_img: n,
+            rotary: Rotary::new(cos, sin, head_dim, 0, head_dim / 2, device),
+            n_img: positions.len(),
         }
-    }
-
-    /// rotate_half within each of the two halves: `[y1, y2, x1, x2]` → `[−y2, y1, −x2, x1]`.
-    fn rotate(x: Tensor<4>) -> Tensor<4> {
-        let [b, h, n, d] = x.dims();
-        let q = d / 4;
-        let x = x.reshape([b, h, n, 2, 2, q]);
-        let first = x.clone().slice([0..b, 0..h, 0..n, 0..2, 0..1, 0..q]);
-        let second = x.slice([0..b, 0..h, 0..n, 0..2, 1..2, 0..q]);
-        Tensor::cat(vec![second.neg(), first], 4).reshape([b, h, n, d])
     }
 
     pub fn apply(&self, x: Tensor<4>) -> Tensor<4> {
-        let [b, h, n, d] = x.dims();
-        if super::activation::fused_path(&x) {
-            return super::fused::rope(x, &self.cos, &self.sin, 0, d / 2);
-        }
-        let img = x.clone().slice([0..b, 0..h, 0..self.n_img, 0..d]);
-        let rest = x.slice([0..b, 0..h, self.n_img..n, 0..d]);
-        let img = img.clone() * self.cos.clone() + Self::rotate(img) * self.sin.clone();
-        Tensor::cat(vec![img, rest], 2)
+        self.rotary.apply(x)
     }
 }
 
@@ -298,6 +275,7 @@ impl Decoder {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use burn::tensor::TensorData;
 
     /// The readout-only last layer gives the full decoder's last rows, with and without
     /// autodiff, and the same gradient into the tokens.

@@ -9,10 +9,10 @@ use std::path::{Path, PathBuf};
 use burn::module::{Module, Param};
 use burn::nn::conv::{Conv2d, Conv2dConfig};
 use burn::nn::{LayerNorm, LayerNormConfig, Linear, LinearConfig};
-use burn::tensor::{Device, Tensor, TensorData};
+use burn::tensor::{Device, Tensor};
 use serde::{Deserialize, Serialize};
 
-use super::activation::{gelu, scaled_softmax};
+use super::activation::{gelu, scaled_softmax, Rotary};
 use super::weights::{self, HostTensor, WeightsError};
 
 /// Encoder sizes. Defaults are ViT-S/16 (`facebook/dinov3-vits16-pretrain-lvd1689m`); field names
@@ -325,7 +325,7 @@ impl Attention {
     /// thread from its columns of the q, k, v projections to its rows of the output projection
     /// (the tensor-parallel split of attention); the groups' partial outputs add up to the
     /// one-thread output, up to float summation order.
-    fn forward(&self, x: Tensor<3>, rope: &Rope, shards: usize) -> Tensor<3> {
+    fn forward(&self, x: Tensor<3>, rope: &Rotary, shards: usize) -> Tensor<3> {
         let groups = super::vista::row_shards(self.num_heads, shards);
         if groups.len() < 2 {
             return self.forward_all(x, rope);
@@ -359,7 +359,7 @@ impl Attention {
         }
     }
 
-    fn forward_all(&self, x: Tensor<3>, rope: &Rope) -> Tensor<3> {
+    fn forward_all(&self, x: Tensor<3>, rope: &Rotary) -> Tensor<3> {
         let h = self.num_heads;
         let q = split_heads(self.q_proj.forward(x.clone()), h);
         let k = split_heads(self.k_proj.forward(x.clone()), h);
@@ -369,32 +369,12 @@ impl Attention {
     }
 }
 
-/// RoPE applied to the patch tokens only (the prefix tokens are left as they are).
-struct Rope {
-    cos: Tensor<4>,
-    sin: Tensor<4>,
-    prefix: usize,
-}
-
-impl Rope {
-    fn apply(&self, x: Tensor<4>) -> Tensor<4> {
-        let [b, h, n, d] = x.dims();
-        if super::activation::fused_path(&x) {
-            return super::fused::rope(x, &self.cos, &self.sin, self.prefix, d);
-        }
-        let prefix = x.clone().slice([0..b, 0..h, 0..self.prefix, 0..d]);
-        let patches = x.slice([0..b, 0..h, self.prefix..n, 0..d]);
-        let rotated = patches.clone() * self.cos.clone() + rotate_half(patches) * self.sin.clone();
-        Tensor::cat(vec![prefix, rotated], 2)
-    }
-}
-
 impl Layer {
     /// With `shards` > 1 the attention runs on up to that many threads over groups of heads
     /// ([`Attention::forward`]) and the MLP (two thirds of the layer's work, and per token)
     /// over contiguous token ranges: the navigation step encodes one new frame, where
     /// splitting images leaves every core but one idle.
-    fn forward(&self, x: Tensor<3>, rope: &Rope, shards: usize) -> Tensor<3> {
+    fn forward(&self, x: Tensor<3>, rope: &Rotary, shards: usize) -> Tensor<3> {
         let a = self
             .attention
             .forward(self.norm1.forward(x.clone()), rope, shards);
@@ -471,16 +451,8 @@ impl Dinov3 {
         }
         let head_dim = c / self.num_heads;
         let (cos, sin) = rope_tables(grid, head_dim, self.rope_theta, coord_scale);
-        let n = grid.0 * grid.1;
-        let table = |v: Vec<f32>| {
-            Tensor::<2>::from_data(TensorData::new(v, [n, head_dim]), &device)
-                .reshape([1, 1, n, head_dim])
-        };
-        let rope = Rope {
-            cos: table(cos),
-            sin: table(sin),
-            prefix: 1 + nreg,
-        };
+        // The patch tokens only, after the prefix (CLS, registers); one block per head.
+        let rope = Rotary::new(cos, sin, head_dim, 1 + nreg, head_dim, &device);
         for layer in &self.layer {
             x = layer.forward(x, &rope, shards);
             if let Some(h) = hidden.as_deref_mut() {
@@ -565,6 +537,7 @@ pub fn seeded_hf_weights(
 #[cfg(test)]
 mod tests {
     use super::*;
+    use burn::tensor::TensorData;
 
     /// Splitting each layer over head groups and token ranges gives the one-thread encoder's
     /// tokens.

@@ -1,12 +1,14 @@
-//! GELU and attention's scaled softmax as single Burn ops on flex, forward and backward.
+//! GELU, attention's scaled softmax and the rotary embedding as single Burn ops on flex, forward
+//! and backward.
 //!
 //! Why: under autodiff Burn runs flex's GELU forward and backward with a scalar libm `erff`
 //! per element, and composes the softmax from five tracked ops (max, sub, exp, sum, div) plus
-//! the scale, each with its own backward pass. In `perf` of the training step these took
-//! `erff` 6.9 % and `expf` 4.1 % besides the element-wise passes. Here each is one custom op
-//! (Burn's backend-extension route) whose forward and backward are one vectorized pass with
-//! the kernels of [`super::activation`]; the backward is the exact derivative of the forward
-//! formula. Other backends keep Burn's ops (see [`super::activation::gelu`]).
+//! the scale, each with its own backward pass, and the rotary embedding from slices, `neg`
+//! and `cat`. In `perf` of the training step GELU and softmax took `erff` 6.9 % and `expf`
+//! 4.1 % besides the element-wise passes. Here each is one custom op (Burn's backend-extension
+//! route) whose forward and backward are one vectorized pass with the kernels of
+//! [`super::activation`]; the backward is the exact derivative of the forward formula, or the
+//! transposed rotation. Other backends keep Burn's ops (see [`super::activation::gelu`]).
 
 use burn::backend::autodiff::checkpoint::base::Checkpointer;
 use burn::backend::autodiff::checkpoint::strategy::CheckpointStrategy;
@@ -23,21 +25,14 @@ use super::activation::{
     softmax_rows_in_place,
 };
 
-/// The custom ops. Flex runs the kernels; `Autodiff` records one backward step for each.
+/// The custom ops. Flex runs the kernels; `Autodiff<Flex>` records one backward step for each,
+/// whose kernels are the flex functions below (only flex is routed here).
 #[backend_extension(Flex, Autodiff)]
 pub trait FusedOps: Backend {
     /// Exact GELU, x·Φ(x).
     fn fused_gelu(x: FloatTensor<Self>) -> FloatTensor<Self>;
-    /// grad · (Φ(x) + x·φ(x)).
-    fn fused_gelu_backward(x: FloatTensor<Self>, grad: FloatTensor<Self>) -> FloatTensor<Self>;
     /// softmax(scale · x) over the last dimension.
     fn fused_scaled_softmax(x: FloatTensor<Self>, scale: f32) -> FloatTensor<Self>;
-    /// scale · p ⊙ (grad − Σ grad ⊙ p) per row, from the forward's output p.
-    fn fused_scaled_softmax_backward(
-        p: FloatTensor<Self>,
-        grad: FloatTensor<Self>,
-        scale: f32,
-    ) -> FloatTensor<Self>;
     /// Rotary embedding of `x` `[.., N, Dh]`: tokens `start..start + n` (n = the tables' rows,
     /// `cos` and `sin` `[n, Dh]`) rotated within each block of `block` dims, split in halves
     /// (`[a, b]` → `[a·cos − b·sin, b·cos + a·sin]`), the other tokens as they are. `transpose`
@@ -92,19 +87,29 @@ fn last_dim(t: &FlexTensor) -> usize {
     t.layout().shape().last().copied().unwrap_or(1)
 }
 
+/// grad · (Φ(x) + x·φ(x)): [`FusedOps::fused_gelu`]'s backward.
+fn gelu_backward(x: FlexTensor, grad: FlexTensor) -> FlexTensor {
+    if x.dtype() != DType::F32 || grad.dtype() != DType::F32 {
+        return Flex::gelu_backward(x, grad);
+    }
+    zip_f32(x, grad, gelu_backward_in_place)
+}
+
+/// scale · p ⊙ (grad − Σ grad ⊙ p) per row, from the forward's output p:
+/// [`FusedOps::fused_scaled_softmax`]'s backward (which saw only f32).
+fn scaled_softmax_backward(p: FlexTensor, grad: FlexTensor, scale: f32) -> FlexTensor {
+    let n = last_dim(&p);
+    zip_f32(p, grad, |p, g| {
+        softmax_backward_rows_in_place(p, g, n, scale)
+    })
+}
+
 impl FusedOps for Flex {
     fn fused_gelu(x: FloatTensor<Self>) -> FloatTensor<Self> {
         if x.dtype() != DType::F32 {
             return Flex::gelu(x);
         }
         map_f32(x, gelu_in_place).expect("f32 checked above")
-    }
-
-    fn fused_gelu_backward(x: FloatTensor<Self>, grad: FloatTensor<Self>) -> FloatTensor<Self> {
-        if x.dtype() != DType::F32 || grad.dtype() != DType::F32 {
-            return Flex::gelu_backward(x, grad);
-        }
-        zip_f32(x, grad, gelu_backward_in_place)
     }
 
     fn fused_scaled_softmax(x: FloatTensor<Self>, scale: f32) -> FloatTensor<Self> {
@@ -118,17 +123,6 @@ impl FusedOps for Flex {
             return Flex::softmax(scaled, rank - 1);
         }
         map_f32(x, |v| softmax_rows_in_place(v, n, scale)).expect("f32 checked above")
-    }
-
-    fn fused_scaled_softmax_backward(
-        p: FloatTensor<Self>,
-        grad: FloatTensor<Self>,
-        scale: f32,
-    ) -> FloatTensor<Self> {
-        let n = last_dim(&p);
-        zip_f32(p, grad, |p, g| {
-            softmax_backward_rows_in_place(p, g, n, scale)
-        })
     }
 
     fn fused_rope(
@@ -178,34 +172,32 @@ impl FusedOps for Flex {
 #[derive(Debug)]
 struct GeluBackward;
 
-impl<B: FusedOps> Backward<B, 1> for GeluBackward {
+impl Backward<Flex, 1> for GeluBackward {
     /// The input x.
-    type State = FloatTensor<B>;
+    type State = FlexTensor;
 
     fn backward(self, ops: Ops<Self::State, 1>, grads: &mut Gradients, _: &mut Checkpointer) {
         let x = ops.state;
-        unary::<B, _>(ops.parents, ops.node, grads, |grad| {
-            B::fused_gelu_backward(x, grad)
-        });
+        unary::<Flex, _>(ops.parents, ops.node, grads, |grad| gelu_backward(x, grad));
     }
 }
 
 #[derive(Debug)]
 struct SoftmaxBackward;
 
-impl<B: FusedOps> Backward<B, 1> for SoftmaxBackward {
+impl Backward<Flex, 1> for SoftmaxBackward {
     /// The output p and the scale.
-    type State = (FloatTensor<B>, f32);
+    type State = (FlexTensor, f32);
 
     fn backward(self, ops: Ops<Self::State, 1>, grads: &mut Gradients, _: &mut Checkpointer) {
         let (p, scale) = ops.state;
-        unary::<B, _>(ops.parents, ops.node, grads, |grad| {
-            B::fused_scaled_softmax_backward(p, grad, scale)
+        unary::<Flex, _>(ops.parents, ops.node, grads, |grad| {
+            scaled_softmax_backward(p, grad, scale)
         });
     }
 }
 
-impl<B: FusedOps, C: CheckpointStrategy> FusedOps for Autodiff<B, C> {
+impl<C: CheckpointStrategy> FusedOps for Autodiff<Flex, C> {
     fn fused_gelu(x: FloatTensor<Self>) -> FloatTensor<Self> {
         let (x, guard) = x.into_parts();
         // Compute-bound: the input is kept for the backward rather than recomputed, so any
@@ -216,15 +208,11 @@ impl<B: FusedOps, C: CheckpointStrategy> FusedOps for Autodiff<B, C> {
             .stateful()
         {
             OpsKind::Tracked(prep) => {
-                let y = B::fused_gelu(x.clone());
+                let y = Flex::fused_gelu(x.clone());
                 prep.finish(x, y)
             }
-            OpsKind::UnTracked(prep) => prep.finish(B::fused_gelu(x)),
+            OpsKind::UnTracked(prep) => prep.finish(Flex::fused_gelu(x)),
         }
-    }
-
-    fn fused_gelu_backward(_x: FloatTensor<Self>, _grad: FloatTensor<Self>) -> FloatTensor<Self> {
-        unreachable!("backward kernels run on the inner backend")
     }
 
     fn fused_scaled_softmax(x: FloatTensor<Self>, scale: f32) -> FloatTensor<Self> {
@@ -235,19 +223,11 @@ impl<B: FusedOps, C: CheckpointStrategy> FusedOps for Autodiff<B, C> {
             .stateful()
         {
             OpsKind::Tracked(prep) => {
-                let p = B::fused_scaled_softmax(x, scale);
+                let p = Flex::fused_scaled_softmax(x, scale);
                 prep.finish((p.clone(), scale), p)
             }
-            OpsKind::UnTracked(prep) => prep.finish(B::fused_scaled_softmax(x, scale)),
+            OpsKind::UnTracked(prep) => prep.finish(Flex::fused_scaled_softmax(x, scale)),
         }
-    }
-
-    fn fused_scaled_softmax_backward(
-        _p: FloatTensor<Self>,
-        _grad: FloatTensor<Self>,
-        _scale: f32,
-    ) -> FloatTensor<Self> {
-        unreachable!("backward kernels run on the inner backend")
     }
 
     /// The tables are constants: only `x` gets a gradient.
@@ -267,11 +247,11 @@ impl<B: FusedOps, C: CheckpointStrategy> FusedOps for Autodiff<B, C> {
             .stateful()
         {
             OpsKind::Tracked(prep) => {
-                let y = B::fused_rope(x, cos.clone(), sin.clone(), start, block, transpose);
+                let y = Flex::fused_rope(x, cos.clone(), sin.clone(), start, block, transpose);
                 prep.finish((cos, sin, start, block, transpose), y)
             }
             OpsKind::UnTracked(prep) => {
-                prep.finish(B::fused_rope(x, cos, sin, start, block, transpose))
+                prep.finish(Flex::fused_rope(x, cos, sin, start, block, transpose))
             }
         }
     }
@@ -280,14 +260,14 @@ impl<B: FusedOps, C: CheckpointStrategy> FusedOps for Autodiff<B, C> {
 #[derive(Debug)]
 struct RopeBackward;
 
-impl<B: FusedOps> Backward<B, 1> for RopeBackward {
+impl Backward<Flex, 1> for RopeBackward {
     /// The tables, the first rotated token, the block size and the direction.
-    type State = (FloatTensor<B>, FloatTensor<B>, usize, usize, bool);
+    type State = (FlexTensor, FlexTensor, usize, usize, bool);
 
     fn backward(self, ops: Ops<Self::State, 1>, grads: &mut Gradients, _: &mut Checkpointer) {
         let (cos, sin, start, block, transpose) = ops.state;
-        unary::<B, _>(ops.parents, ops.node, grads, |grad| {
-            B::fused_rope(grad, cos, sin, start, block, !transpose)
+        unary::<Flex, _>(ops.parents, ops.node, grads, |grad| {
+            Flex::fused_rope(grad, cos, sin, start, block, !transpose)
         });
     }
 }
@@ -321,68 +301,4 @@ pub fn rope<const D: usize>(
         block,
         false,
     ))
-}
-
-#[cfg(test)]
-mod tests {
-    use super::*;
-    use burn::tensor::Device;
-
-    /// `x·cos + rotate_half(x)·sin` per block on tokens `start..start + m`, in Burn's own ops.
-    fn composed(
-        x: Tensor<4>,
-        cos: &Tensor<4>,
-        sin: &Tensor<4>,
-        start: usize,
-        block: usize,
-    ) -> Tensor<4> {
-        let [b, h, n, d] = x.dims();
-        let m = cos.dims()[2];
-        let pre = x.clone().slice([0..b, 0..h, 0..start, 0..d]);
-        let rot = x.clone().slice([0..b, 0..h, start..start + m, 0..d]);
-        let post = x.slice([0..b, 0..h, start + m..n, 0..d]);
-        let half =
-            crate::model::dinov3::rotate_half(rot.clone().reshape([b, h, m, d / block, block]))
-                .reshape([b, h, m, d]);
-        let y = rot * cos.clone() + half * sin.clone();
-        Tensor::cat(vec![pre, y, post], 2)
-    }
-
-    /// The fused rotary embedding against Burn's composed ops, on flex with autodiff: values,
-    /// and gradients of sum(w ⊙ y), for the encoder's layout (prefix tokens, one block per
-    /// head) and the decoder's (image tokens first, two blocks per head).
-    #[test]
-    fn fused_rope_matches_the_composed_ops() {
-        let device = Device::flex().autodiff();
-        let mut rng = crate::rng::SplitMix64::new(9);
-        let mut rand = |shape: [usize; 4]| {
-            let n: usize = shape.iter().product();
-            let v: Vec<f32> = (0..n).map(|_| rng.uniform(-2.0, 2.0) as f32).collect();
-            Tensor::<4>::from_data(TensorData::new(v, shape), &device)
-        };
-        for (start, m, extra, block) in [(5, 12, 0, 16), (0, 9, 6, 8)] {
-            let (b, h, d) = (2, 3, 16);
-            let n = start + m + extra;
-            let cos = rand([1, 1, m, d]);
-            let sin = rand([1, 1, m, d]);
-            let w = rand([b, h, n, d]);
-            let x = rand([b, h, n, d]);
-            let run = |f: &dyn Fn(Tensor<4>) -> Tensor<4>| {
-                let x = x.clone().require_grad();
-                let y = f(x.clone());
-                let g = (y.clone() * w.clone()).sum().backward();
-                (
-                    y.inner().into_data().try_to_vec::<f32>().unwrap(),
-                    x.grad(&g).unwrap().into_data().try_to_vec::<f32>().unwrap(),
-                )
-            };
-            // A strided view, as `split_heads` hands it over.
-            let view = |x: Tensor<4>| x.swap_dims(1, 2).swap_dims(1, 2);
-            let (ya, ga) = run(&|x| rope(view(x), &cos, &sin, start, block));
-            let (yb, gb) = run(&|x| composed(x, &cos, &sin, start, block));
-            for (a, e) in ya.iter().zip(&yb).chain(ga.iter().zip(&gb)) {
-                assert!((a - e).abs() <= 1e-6, "block {block}: {a} vs {e}");
-            }
-        }
-    }
 }
