@@ -3,7 +3,8 @@
 //! 6 × (k + 1) = 36 images through the encoder) against the feature cache (one new camera frame
 //! encoded, plus one new map node in the second cached variant). Rates are compared with the
 //! paper's 4 Hz control rate. `VISTA_BENCH_ITERS` sets the timed runs (default 5);
-//! `VISTA_BENCH_NAIVE=0` leaves the naive case out (to profile the cached step alone).
+//! `VISTA_BENCH_NAIVE=0` leaves the naive case out (to profile the cached step alone), and
+//! `VISTA_BENCH_F32=0` the f32 cached cases (to profile the int8 one).
 
 mod common;
 
@@ -74,35 +75,54 @@ fn main() {
             .0
         };
 
-        // Cached, steady state: nodes already encoded, one new camera frame per step.
-        let mut cached = VistaPredictor::new(model.clone(), &cfg, map.clone(), device.clone())
-            .expect("predictor");
-        cached.predict(&context(0), &window(0)).expect("warm");
-        let mut t = 1;
-        let (cached_s, _) = common::time(
-            &format!("cached step, 1 new frame [{name}]"),
-            1,
-            iters,
-            || {
-                cached.predict(&context(t), &window(0)).expect("predict");
+        // Cached, steady state: nodes already encoded, one new camera frame per step; then a
+        // new node entering the window as well (the window slides one node); then the first
+        // case with the decoder's linear layers in int8.
+        let cached_step = |label: &str, int8: bool, slide: bool| {
+            let mut p = VistaPredictor::new(model.clone(), &cfg, map.clone(), device.clone())
+                .expect("predictor")
+                .with_int8(int8);
+            p.predict(&context(0), &window(0)).expect("warm");
+            let mut t = 1;
+            common::time(&format!("{label} [{name}]"), 1, iters, || {
+                p.predict(&context(t), &window(if slide { t } else { 0 }))
+                    .expect("predict");
                 t += 1;
-            },
-        );
+            })
+            .0
+        };
+        let f32_cases = !std::env::var("VISTA_BENCH_F32").is_ok_and(|v| v == "0");
+        let (cached_s, slide_s) = if f32_cases {
+            (
+                cached_step("cached step, 1 new frame", false, false),
+                cached_step("cached step, 1 new frame + 1 new node", false, true),
+            )
+        } else {
+            (f64::NAN, f64::NAN)
+        };
+        let int8_s = cached_step("cached step, 1 new frame, int8 decoder", true, false);
 
-        // Cached, a new node entering the window as well (the window slides one node).
-        let mut cached =
-            VistaPredictor::new(model, &cfg, map.clone(), device.clone()).expect("predictor");
-        cached.predict(&context(0), &window(0)).expect("warm");
-        let mut t = 1;
-        let (slide_s, _) = common::time(
-            &format!("cached step, 1 new frame + 1 new node [{name}]"),
-            1,
-            iters,
-            || {
-                cached.predict(&context(t), &window(t)).expect("predict");
-                t += 1;
-            },
-        );
+        // The int8 error against f32 on the same contexts (distances and waypoint positions,
+        // both normalized by φ).
+        let f32_pred = VistaPredictor::new(model.clone(), &cfg, map.clone(), device.clone())
+            .expect("predictor");
+        let mut int8 = VistaPredictor::new(model.clone(), &cfg, map.clone(), device.clone())
+            .expect("predictor")
+            .with_int8(true);
+        let (mut f32_pred, mut err_d, mut err_w, mut scale_d, mut scale_w) =
+            (f32_pred, 0.0f32, 0.0f32, 0.0f32, 0.0f32);
+        for t in 0..iters.min(3) {
+            let want = f32_pred.predict(&context(t), &window(0)).expect("predict");
+            let got = int8.predict(&context(t), &window(0)).expect("predict");
+            for (w, g) in want.iter().zip(&got) {
+                err_d = err_d.max((w.distance - g.distance).abs());
+                scale_d = scale_d.max(w.distance.abs());
+                for (pw, pg) in w.waypoints.iter().zip(&g.waypoints) {
+                    err_w = err_w.max((pw[0] - pg[0]).hypot(pw[1] - pg[1]));
+                    scale_w = scale_w.max(pw[0].hypot(pw[1]));
+                }
+            }
+        }
         let or_na = |v: f64, digits: usize| {
             if v.is_finite() {
                 format!("{v:.digits$}")
@@ -111,12 +131,18 @@ fn main() {
             }
         };
         println!(
-            "[{name}] naive {} Hz, cached {:.2} Hz ({}× faster), cached+new node {:.2} Hz ({}×); paper control rate 4 Hz",
+            "[{name}] int8 decoder: {}× the f32 cached step; max |Δ distance| {err_d:.4} (largest |distance| {scale_d:.3}), max |Δ waypoint| {err_w:.4} (largest |waypoint| {scale_w:.3}); {}",
+            or_na(int8_s / cached_s, 2),
+            if vista::model::int8::has_vnni() { "AVX-512 VNNI kernel" } else { "no VNNI: scalar kernel" }
+        );
+        println!(
+            "[{name}] naive {} Hz, cached {} Hz ({}× faster), cached+new node {} Hz ({}×), int8 {:.2} Hz; paper control rate 4 Hz",
             or_na(1.0 / naive_s, 2),
-            1.0 / cached_s,
+            or_na(1.0 / cached_s, 2),
             or_na(naive_s / cached_s, 1),
-            1.0 / slide_s,
-            or_na(naive_s / slide_s, 1)
+            or_na(1.0 / slide_s, 2),
+            or_na(naive_s / slide_s, 1),
+            1.0 / int8_s
         );
     }
 }

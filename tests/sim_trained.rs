@@ -3,7 +3,7 @@
 //! benchmark"): VISTA w/o AH follows the hallway of evaluation world 0 through its turn to the
 //! goal (PTN 100 % in trial 1); an untrained model of the same size does not get past its first
 //! metres; and VISTA (step-length history) takes the sharp turn of evaluation world 1 to the
-//! goal.
+//! goal, also with its decoder in int8.
 
 use burn::tensor::Device;
 use vista::eval::closed_loop::metrics::Outcome;
@@ -29,7 +29,9 @@ fn trial_on(
     let scenario = Scenario::new(ScenarioKind::SharpTurn, seed).unwrap();
     let map = build_map(&scenario, &opts.camera, dir.path(), 0.5, 90).unwrap();
     let images = map.topomap().unwrap().load_images(&opts.frames).unwrap();
-    let mut p = VistaPredictor::new(model, cfg, images, Device::flex()).unwrap();
+    let mut p = VistaPredictor::new(model, cfg, images, Device::flex())
+        .unwrap()
+        .with_int8(opts.int8);
     p.precompute_map().unwrap();
     let cell = Cell::new("A", 0.4, 4.0);
     let mut nav = Navigator::new(p, cell.nav_config(&opts.nav)).unwrap();
@@ -92,6 +94,26 @@ fn the_trained_vista_takes_the_sharp_turn_to_the_goal() {
         r.metrics.outcome,
         Outcome::Success,
         "{:.1} m driven, {:.1} m along the route, goal error {:?}",
+        r.metrics.path_length_m,
+        r.metrics.progress_m,
+        r.metrics.goal_error_m
+    );
+}
+
+#[test]
+fn the_trained_vista_takes_the_sharp_turn_with_an_int8_decoder() {
+    let device = Device::flex();
+    let (model, cfg, frames) = load_checkpoint(&checkpoint("sim_vista"), &device).unwrap();
+    let opts = TrialOptions {
+        frames,
+        int8: true,
+        ..TrialOptions::default()
+    };
+    let r = trial_on(1, model, &cfg, &opts);
+    assert_eq!(
+        r.metrics.outcome,
+        Outcome::Success,
+        "int8: {:.1} m driven, {:.1} m along the route, goal error {:?}",
         r.metrics.path_length_m,
         r.metrics.progress_m,
         r.metrics.goal_error_m

@@ -83,6 +83,9 @@ struct NavigateArgs {
     /// ROS node name.
     #[arg(long, default_value = "vista_navigate")]
     node_name: String,
+    /// Run the decoder's linear layers in int8 (AVX-512 VNNI).
+    #[arg(long)]
+    int8: bool,
 }
 
 #[derive(clap::Args)]
@@ -178,7 +181,7 @@ fn navigate(a: NavigateArgs) -> Result<()> {
     let device = a.backend.device().map_err(anyhow::Error::msg)?;
     let (model, model_cfg, frames) = load_checkpoint(checkpoint, &device)?;
     let images = map.load_images(&frames)?;
-    let mut predictor = VistaPredictor::new(model, &model_cfg, images, device)?;
+    let mut predictor = VistaPredictor::new(model, &model_cfg, images, device)?.with_int8(a.int8);
     predictor.precompute_map()?;
     drive(&a, config, predictor, frames)
 }

@@ -98,6 +98,9 @@ struct Cli {
     /// Feed rendered pixels instead of JPEG-compressed frames (the map and training data are JPEG).
     #[arg(long)]
     raw_frames: bool,
+    /// Run the checkpoints' decoder linear layers in int8 (AVX-512 VNNI).
+    #[arg(long)]
+    int8: bool,
 }
 
 #[derive(clap::Subcommand)]
@@ -409,6 +412,7 @@ fn options(cli: &Cli) -> Result<TrialOptions> {
         jpeg_quality: (!cli.raw_frames).then_some(90),
         success_radius_m: cli.success_radius,
         timeout_factor: cli.timeout_factor,
+        int8: cli.int8,
         ..TrialOptions::default()
     };
     opts.validate()?;

@@ -10,6 +10,7 @@ use burn::tensor::{Device, Tensor};
 
 use super::activation::{gelu, scaled_softmax, Rotary};
 use super::dinov3::{attention_core, merge_heads, split_heads};
+use super::int8::Int8Linear;
 
 #[derive(Module, Debug)]
 pub struct SelfAttention {
@@ -99,9 +100,20 @@ impl SelfAttention {
     /// `dropout` acts on the attention probabilities (as `nn.MultiheadAttention`'s); it is the
     /// identity outside training.
     pub fn forward(&self, x: Tensor<3>, rope: &ImageRope, dropout: &Dropout) -> Tensor<3> {
+        self.forward_q(x, rope, dropout, None)
+    }
+
+    fn forward_q(
+        &self,
+        x: Tensor<3>,
+        rope: &ImageRope,
+        dropout: &Dropout,
+        int8: Option<&Int8Layer>,
+    ) -> Tensor<3> {
         let h = self.num_heads;
-        let q = rope.apply(split_heads(self.q_proj.forward(x.clone()), h));
-        self.attend(q, x, rope, dropout)
+        let q = project(&self.q_proj, int8.map(|l| &l.q), x.clone());
+        let q = rope.apply(split_heads(q, h));
+        self.attend(q, x, rope, dropout, int8)
     }
 
     /// The outputs of the last `keep` tokens only, which must come after the image tokens (so
@@ -113,6 +125,7 @@ impl SelfAttention {
         keep: usize,
         rope: &ImageRope,
         dropout: &Dropout,
+        int8: Option<&Int8Layer>,
     ) -> Tensor<3> {
         let [b, n, d] = x.dims();
         assert!(
@@ -122,16 +135,27 @@ impl SelfAttention {
             rope.n_img
         );
         let tail = x.clone().slice([0..b, n - keep..n, 0..d]);
-        let q = split_heads(self.q_proj.forward(tail), self.num_heads);
-        self.attend(q, x, rope, dropout)
+        let q = split_heads(
+            project(&self.q_proj, int8.map(|l| &l.q), tail),
+            self.num_heads,
+        );
+        self.attend(q, x, rope, dropout, int8)
     }
 
     /// Attention of the queries `q` `[B, H, M, Dh]` over the keys and values of `x`, through
     /// the output projection.
-    fn attend(&self, q: Tensor<4>, x: Tensor<3>, rope: &ImageRope, dropout: &Dropout) -> Tensor<3> {
+    fn attend(
+        &self,
+        q: Tensor<4>,
+        x: Tensor<3>,
+        rope: &ImageRope,
+        dropout: &Dropout,
+        int8: Option<&Int8Layer>,
+    ) -> Tensor<3> {
         let h = self.num_heads;
-        let k = rope.apply(split_heads(self.k_proj.forward(x.clone()), h));
-        let v = split_heads(self.v_proj.forward(x), h);
+        let k = project(&self.k_proj, int8.map(|l| &l.k), x.clone());
+        let k = rope.apply(split_heads(k, h));
+        let v = split_heads(project(&self.v_proj, int8.map(|l| &l.v), x), h);
         let out = if dropout.prob > 0.0 && v.is_autodiff() {
             let dh = q.dims()[3];
             let p = scaled_softmax(q.matmul(k.swap_dims(2, 3)), (dh as f64).powf(-0.5));
@@ -139,7 +163,7 @@ impl SelfAttention {
         } else {
             attention_core(q, k, v)
         };
-        self.o_proj.forward(merge_heads(out))
+        project(&self.o_proj, int8.map(|l| &l.o), merge_heads(out))
     }
 
     /// Attention probabilities `[B, H, N, N]` (for tests and inspection).
@@ -155,28 +179,86 @@ impl SelfAttention {
 impl DecoderLayer {
     /// `nn.TransformerEncoderLayer(norm_first=True)`: dropout on the attention weights, on the
     /// attention output, between the feed-forward's layers, and on its output.
-    pub fn forward(&self, x: Tensor<3>, rope: &ImageRope) -> Tensor<3> {
+    pub fn forward(&self, x: Tensor<3>, rope: &ImageRope, int8: Option<&Int8Layer>) -> Tensor<3> {
         let d = &self.dropout;
         let a = self
             .attention
-            .forward(self.norm1.forward(x.clone()), rope, d);
-        self.feed_forward(x + d.forward(a))
+            .forward_q(self.norm1.forward(x.clone()), rope, d, int8);
+        self.feed_forward(x + d.forward(a), int8)
     }
 
     /// [`Self::forward`]'s rows for the last `keep` tokens (see [`SelfAttention::forward_tail`]).
-    pub fn forward_tail(&self, x: Tensor<3>, keep: usize, rope: &ImageRope) -> Tensor<3> {
+    pub fn forward_tail(
+        &self,
+        x: Tensor<3>,
+        keep: usize,
+        rope: &ImageRope,
+        int8: Option<&Int8Layer>,
+    ) -> Tensor<3> {
         let d = &self.dropout;
         let [b, n, c] = x.dims();
         let a = self
             .attention
-            .forward_tail(self.norm1.forward(x.clone()), keep, rope, d);
-        self.feed_forward(x.slice([0..b, n - keep..n, 0..c]) + d.forward(a))
+            .forward_tail(self.norm1.forward(x.clone()), keep, rope, d, int8);
+        self.feed_forward(x.slice([0..b, n - keep..n, 0..c]) + d.forward(a), int8)
     }
 
-    fn feed_forward(&self, x: Tensor<3>) -> Tensor<3> {
+    fn feed_forward(&self, x: Tensor<3>, int8: Option<&Int8Layer>) -> Tensor<3> {
         let d = &self.dropout;
-        let hidden = d.forward(gelu(self.mlp.fc1.forward(self.norm2.forward(x.clone()))));
-        x + d.forward(self.mlp.fc2.forward(hidden))
+        let hidden = project(
+            &self.mlp.fc1,
+            int8.map(|l| &l.fc1),
+            self.norm2.forward(x.clone()),
+        );
+        let hidden = d.forward(gelu(hidden));
+        x + d.forward(project(&self.mlp.fc2, int8.map(|l| &l.fc2), hidden))
+    }
+}
+
+/// One decoder layer's six linear layers, quantized for int8 inference ([`super::int8`]).
+#[derive(Debug, Clone)]
+pub struct Int8Layer {
+    q: Int8Linear,
+    k: Int8Linear,
+    v: Int8Linear,
+    o: Int8Linear,
+    fc1: Int8Linear,
+    fc2: Int8Linear,
+}
+
+/// The decoder's linear layers quantized once, for [`Decoder::forward_tail`]; layer norms,
+/// attention scores and the heads stay f32.
+#[derive(Debug, Clone)]
+pub struct Int8Decoder {
+    layers: Vec<Int8Layer>,
+}
+
+impl Int8Decoder {
+    pub fn new(decoder: &Decoder) -> Self {
+        let layers = decoder
+            .layers
+            .iter()
+            .map(|l| {
+                let (a, m) = (&l.attention, &l.mlp);
+                Int8Layer {
+                    q: Int8Linear::from_linear(&a.q_proj),
+                    k: Int8Linear::from_linear(&a.k_proj),
+                    v: Int8Linear::from_linear(&a.v_proj),
+                    o: Int8Linear::from_linear(&a.o_proj),
+                    fc1: Int8Linear::from_linear(&m.fc1),
+                    fc2: Int8Linear::from_linear(&m.fc2),
+                }
+            })
+            .collect();
+        Self { layers }
+    }
+}
+
+/// The f32 layer, or its int8 copy when there is one.
+fn project(linear: &Linear, int8: Option<&Int8Linear>, x: Tensor<3>) -> Tensor<3> {
+    match int8 {
+        Some(q) => q.forward(x),
+        None => linear.forward(x),
     }
 }
 
@@ -251,22 +333,42 @@ impl Decoder {
     /// Runs all layers over `tokens` `[B, N, d]` whose first tokens are the image tokens the
     /// `rope` was built for. No final norm (as the paper's decoder).
     pub fn forward(&self, tokens: Tensor<3>, rope: &ImageRope) -> Tensor<3> {
-        self.layers.iter().fold(tokens, |x, l| l.forward(x, rope))
+        self.layers
+            .iter()
+            .fold(tokens, |x, l| l.forward(x, rope, None))
     }
 
     /// [`Self::forward`]'s outputs of the last `keep` tokens `[B, keep, d]` (the readout
     /// tokens, all the heads read). The last layer computes only those rows: its queries,
     /// output projection and feed-forward for the other tokens feed nothing, and skipping them
     /// saves about a seventh of the decoder's work at the paper's six layers.
-    pub fn forward_tail(&self, tokens: Tensor<3>, keep: usize, rope: &ImageRope) -> Tensor<3> {
+    /// `int8`: this decoder's quantized linear layers, for inference ([`Int8Decoder::new`]).
+    pub fn forward_tail(
+        &self,
+        tokens: Tensor<3>,
+        keep: usize,
+        rope: &ImageRope,
+        int8: Option<&Int8Decoder>,
+    ) -> Tensor<3> {
+        if let Some(q) = int8 {
+            assert_eq!(
+                q.layers.len(),
+                self.layers.len(),
+                "int8 decoder: layer count"
+            );
+        }
+        let q = |i: usize| int8.map(|q| &q.layers[i]);
         match self.layers.split_last() {
             None => {
                 let [b, n, d] = tokens.dims();
                 tokens.slice([0..b, n - keep..n, 0..d])
             }
             Some((last, rest)) => {
-                let x = rest.iter().fold(tokens, |x, l| l.forward(x, rope));
-                last.forward_tail(x, keep, rope)
+                let x = rest
+                    .iter()
+                    .enumerate()
+                    .fold(tokens, |x, (i, l)| l.forward(x, rope, q(i)));
+                last.forward_tail(x, keep, rope, q(rest.len()))
             }
         }
     }
@@ -276,6 +378,51 @@ impl Decoder {
 mod tests {
     use super::*;
     use burn::tensor::TensorData;
+
+    /// The int8 decoder stays within a few percent of f32 (and really runs: the outputs are
+    /// not f32's bits); another decoder's quantized weights are far off.
+    #[test]
+    fn the_int8_decoder_is_close_to_f32() {
+        let device = Device::flex();
+        let cfg = DecoderConfig {
+            frames: 3,
+            d_model: 64,
+            num_heads: 4,
+            num_layers: 2,
+            ff_mult: 4,
+            dropout: 0.0,
+            rope_base: 100.0,
+        };
+        let dec = cfg.init(&device);
+        let (b, n) = (3, 3 * 6 + 4);
+        let mut rng = crate::rng::SplitMix64::new(8);
+        let v: Vec<f32> = (0..b * n * 64).map(|_| rng.normal() as f32).collect();
+        let x = Tensor::<3>::from_data(TensorData::new(v, [b, n, 64]), &device);
+        let rope = dec.image_rope(3, (2, 3), 64, &device);
+        let run = |q: Option<&Int8Decoder>| {
+            dec.forward_tail(x.clone(), 2, &rope, q)
+                .into_data()
+                .try_to_vec::<f32>()
+                .unwrap()
+        };
+        let want = run(None);
+        let rms = (want.iter().map(|v| v * v).sum::<f32>() / want.len() as f32).sqrt();
+        let err = |got: &[f32]| {
+            want.iter()
+                .zip(got)
+                .map(|(a, b)| (a - b).abs())
+                .fold(0.0f32, f32::max)
+                / rms
+        };
+        let own = err(&run(Some(&Int8Decoder::new(&dec))));
+        assert!(
+            own > 0.0 && own < 0.03,
+            "int8 error {own} of the output rms"
+        );
+        let other = err(&run(Some(&Int8Decoder::new(&cfg.init(&device)))));
+        eprintln!("int8 error / rms: own weights {own:.4}, other weights {other:.3}");
+        assert!(other > 0.3, "another decoder's weights give error {other}");
+    }
 
     /// The readout-only last layer gives the full decoder's last rows, with and without
     /// autodiff, and the same gradient into the tokens.
@@ -307,7 +454,7 @@ mod tests {
                     x.clone()
                 };
                 let y = if tail {
-                    dec.forward_tail(x.clone(), 2, &rope)
+                    dec.forward_tail(x.clone(), 2, &rope, None)
                 } else {
                     dec.forward(x.clone(), &rope).slice([0..b, n - 2..n, 0..32])
                 };

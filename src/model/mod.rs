@@ -6,6 +6,7 @@ pub mod activation;
 pub mod decoder;
 pub mod dinov3;
 pub mod fused;
+pub mod int8;
 pub mod pretrained;
 pub mod projector;
 pub mod vista;

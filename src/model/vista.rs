@@ -8,7 +8,7 @@ use burn::tensor::{Device, Tensor};
 use serde::{Deserialize, Serialize};
 
 use super::action_history::ActionHistory;
-use super::decoder::{Decoder, DecoderConfig};
+use super::decoder::{Decoder, DecoderConfig, Int8Decoder};
 use super::dinov3::{Dinov3, Dinov3Config};
 use super::projector::Projector;
 
@@ -457,6 +457,18 @@ impl Vista {
         grid: (usize, usize),
         history: Option<Tensor<3>>,
     ) -> VistaOutput {
+        self.decode_with(frames, grid, history, None)
+    }
+
+    /// [`Self::decode`], with the decoder's linear layers in int8 when `int8` is this model's
+    /// [`Int8Decoder`] (inference only).
+    pub fn decode_with(
+        &self,
+        frames: Tensor<4>,
+        grid: (usize, usize),
+        history: Option<Tensor<3>>,
+        int8: Option<&Int8Decoder>,
+    ) -> VistaOutput {
         let [b, f, t, d] = frames.dims();
         let device = frames.device();
         let temporal = self.decoder.temporal_embedding.weight.val(); // [k + 1, d]
@@ -481,7 +493,7 @@ impl Vista {
         seq.push(self.readout.weight.val().unsqueeze::<3>().expand([b, 2, d]));
         let x = Tensor::cat(seq, 1);
         let rope = self.decoder.image_rope(f, grid, d, &device);
-        let out = self.decoder.forward_tail(x, 2, &rope);
+        let out = self.decoder.forward_tail(x, 2, &rope, int8);
         let dist_tok = out.clone().slice([0..b, 0..1, 0..d]).reshape([b, d]);
         let act_tok = out.slice([0..b, 1..2, 0..d]).reshape([b, d]);
         let distance = self.distance_head.forward(dist_tok).reshape([b]);
@@ -504,6 +516,7 @@ impl Vista {
         grid: (usize, usize),
         history: Option<Tensor<3>>,
         shards: usize,
+        int8: Option<&Int8Decoder>,
     ) -> VistaOutput {
         let [b, f, t, d] = frames.dims();
         sharded(b, shards, |r| {
@@ -511,7 +524,7 @@ impl Vista {
                 let [_, nh, c] = h.dims();
                 h.clone().slice([r.clone(), 0..nh, 0..c])
             });
-            self.decode(frames.clone().slice([r, 0..f, 0..t, 0..d]), grid, h)
+            self.decode_with(frames.clone().slice([r, 0..f, 0..t, 0..d]), grid, h, int8)
         })
     }
 

@@ -7,6 +7,7 @@ use burn::tensor::{Device, Tensor, TensorData};
 
 use super::cache::{CacheStats, FeatureCache, Key};
 use super::navigator::{Context, Prediction, Predictor};
+use crate::model::decoder::Int8Decoder;
 use crate::model::vista::{Vista, VistaConfig, VistaOutput};
 
 /// How the predictor gets image tokens.
@@ -30,6 +31,8 @@ pub struct VistaPredictor {
     naive_stats: CacheStats,
     /// Threads the candidates' decoder batch is split over ([`Vista::decode_sharded`]).
     threads: usize,
+    /// The decoder's linear layers in int8 (cached mode only), when asked for.
+    int8: Option<Int8Decoder>,
 }
 
 impl VistaPredictor {
@@ -66,7 +69,21 @@ impl VistaPredictor {
             cache: FeatureCache::new(),
             mode: FeatureMode::Cached,
             naive_stats: CacheStats::default(),
+            int8: None,
         })
+    }
+
+    /// Runs the decoder's linear layers in int8 (see [`crate::model::int8`]): on a CPU with
+    /// AVX-512 VNNI about 2.5× their f32 speed, at a measured cost in accuracy (the navigate
+    /// bench prints it). Only the cached mode's decoder is quantized; the naive mode is the
+    /// f32 reference.
+    pub fn with_int8(mut self, on: bool) -> Self {
+        self.int8 = on.then(|| Int8Decoder::new(&self.model.decoder));
+        self
+    }
+
+    pub fn is_int8(&self) -> bool {
+        self.int8.is_some()
     }
 
     pub fn with_mode(mut self, mode: FeatureMode) -> Self {
@@ -206,7 +223,7 @@ impl VistaPredictor {
         let history = self.history(context, b);
         Ok(self
             .model
-            .decode_sharded(tokens, grid, history, self.threads))
+            .decode_sharded(tokens, grid, history, self.threads, self.int8.as_ref()))
     }
 
     fn predict_naive(&mut self, context: &Context, candidates: &[usize]) -> Result<VistaOutput> {

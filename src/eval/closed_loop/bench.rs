@@ -95,7 +95,8 @@ pub fn run_contender(
         ContenderKind::Checkpoint(path) => {
             let (model, cfg, frames) = load_checkpoint(path, device)?;
             let images = map.topomap()?.load_images(&frames)?;
-            let mut predictor = VistaPredictor::new(model, &cfg, images, device.clone())?;
+            let mut predictor =
+                VistaPredictor::new(model, &cfg, images, device.clone())?.with_int8(opts.int8);
             predictor.precompute_map()?;
             let mut nav = Navigator::new(predictor, first.nav_config(&opts.nav))?;
             let opts = TrialOptions {

@@ -145,6 +145,8 @@ pub struct TrialOptions {
     pub ptn_radii_m: Vec<f64>,
     /// Keep the poses of every tick in the result (for figures and JSON).
     pub keep_path: bool,
+    /// Checkpoints run their decoder's linear layers in int8 ([`crate::model::int8`]).
+    pub int8: bool,
 }
 
 impl Default for TrialOptions {
@@ -163,6 +165,7 @@ impl Default for TrialOptions {
             ptn_spacing_m: 0.5,
             ptn_radii_m: vec![2.0, 0.5],
             keep_path: true,
+            int8: false,
         }
     }
 }
