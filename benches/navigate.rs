@@ -109,14 +109,29 @@ fn main() {
         let mut int8 = VistaPredictor::new(model.clone(), &cfg, map.clone(), device.clone())
             .expect("predictor")
             .with_int8(true);
-        let (mut f32_pred, mut err_d, mut err_w, mut scale_d, mut scale_w) =
-            (f32_pred, 0.0f32, 0.0f32, 0.0f32, 0.0f32);
-        for t in 0..iters.min(3) {
+        // The error that matters for Algorithm 1: against the spread of one step's distances
+        // (what localization compares), whether the closest candidate stays the closest, and
+        // the waypoints against their size.
+        let (mut f32_pred, steps) = (f32_pred, iters.min(3));
+        let (mut err_d, mut spread_d, mut same_closest) = (0.0f32, f32::INFINITY, 0);
+        let (mut err_w, mut scale_w) = (0.0f32, 0.0f32);
+        let closest = |p: &[vista::nav::Prediction]| {
+            (0..p.len())
+                .min_by(|&a, &b| p[a].distance.total_cmp(&p[b].distance))
+                .expect("candidates")
+        };
+        for t in 0..steps {
             let want = f32_pred.predict(&context(t), &window(0)).expect("predict");
             let got = int8.predict(&context(t), &window(0)).expect("predict");
+            let (lo, hi) = want
+                .iter()
+                .fold((f32::INFINITY, f32::NEG_INFINITY), |(l, h), p| {
+                    (l.min(p.distance), h.max(p.distance))
+                });
+            spread_d = spread_d.min(hi - lo);
+            same_closest += usize::from(closest(&want) == closest(&got));
             for (w, g) in want.iter().zip(&got) {
                 err_d = err_d.max((w.distance - g.distance).abs());
-                scale_d = scale_d.max(w.distance.abs());
                 for (pw, pg) in w.waypoints.iter().zip(&g.waypoints) {
                     err_w = err_w.max((pw[0] - pg[0]).hypot(pw[1] - pg[1]));
                     scale_w = scale_w.max(pw[0].hypot(pw[1]));
@@ -131,7 +146,7 @@ fn main() {
             }
         };
         println!(
-            "[{name}] int8 decoder: {}× the f32 cached step; max |Δ distance| {err_d:.4} (largest |distance| {scale_d:.3}), max |Δ waypoint| {err_w:.4} (largest |waypoint| {scale_w:.3}); {}",
+            "[{name}] int8 decoder: {}× the f32 cached step; max |Δ distance| {err_d:.4} (smallest spread of a step's distances {spread_d:.4}), the same closest candidate in {same_closest} of {steps} steps, max |Δ waypoint| {err_w:.4} (largest |waypoint| {scale_w:.3}); {}",
             or_na(int8_s / cached_s, 2),
             if vista::model::int8::has_vnni() { "AVX-512 VNNI kernel" } else { "no VNNI: scalar kernel" }
         );

@@ -9,7 +9,8 @@ use burn::nn::{
 use burn::tensor::{Device, Tensor};
 
 use super::activation::{gelu, scaled_softmax, Rotary};
-use super::dinov3::{attention_core, merge_heads, split_heads};
+use super::attention::attention_merged;
+use super::dinov3::{merge_heads, split_heads};
 use super::int8::Int8Linear;
 
 #[derive(Module, Debug)]
@@ -159,11 +160,11 @@ impl SelfAttention {
         let out = if dropout.prob > 0.0 && v.is_autodiff() {
             let dh = q.dims()[3];
             let p = scaled_softmax(q.matmul(k.swap_dims(2, 3)), (dh as f64).powf(-0.5));
-            dropout.forward(p).matmul(v)
+            merge_heads(dropout.forward(p).matmul(v))
         } else {
-            attention_core(q, k, v)
+            attention_merged(q, k, v)
         };
-        project(&self.o_proj, int8.map(|l| &l.o), merge_heads(out))
+        project(&self.o_proj, int8.map(|l| &l.o), out)
     }
 
     /// Attention probabilities `[B, H, N, N]` (for tests and inspection).

@@ -13,6 +13,7 @@ use burn::tensor::{Device, Tensor};
 use serde::{Deserialize, Serialize};
 
 use super::activation::{gelu, scaled_softmax, Rotary};
+use super::attention::attention_merged;
 use super::weights::{self, HostTensor, WeightsError};
 
 /// Encoder sizes. Defaults are ViT-S/16 (`facebook/dinov3-vits16-pretrain-lvd1689m`); field names
@@ -345,7 +346,7 @@ impl Attention {
                 let q = split_heads(columns(&self.q_proj, cols.clone()), n);
                 let k = split_heads(columns(&self.k_proj, cols.clone()), n);
                 let v = split_heads(columns(&self.v_proj, cols.clone()), n);
-                let o = merge_heads(attention_core(rope.apply(q), rope.apply(k), v));
+                let o = attention_merged(rope.apply(q), rope.apply(k), v);
                 linear(o, self.o_proj.weight.val().slice([cols, 0..c]), None)
             })
             .collect();
@@ -365,7 +366,7 @@ impl Attention {
         let k = split_heads(self.k_proj.forward(x.clone()), h);
         let v = split_heads(self.v_proj.forward(x), h);
         let (q, k) = (rope.apply(q), rope.apply(k));
-        self.o_proj.forward(merge_heads(attention_core(q, k, v)))
+        self.o_proj.forward(attention_merged(q, k, v))
     }
 }
 

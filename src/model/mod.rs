@@ -3,6 +3,7 @@
 
 pub mod action_history;
 pub mod activation;
+pub mod attention;
 pub mod decoder;
 pub mod dinov3;
 pub mod fused;

@@ -78,6 +78,11 @@ impl VistaPredictor {
     /// bench prints it). Only the cached mode's decoder is quantized; the naive mode is the
     /// f32 reference.
     pub fn with_int8(mut self, on: bool) -> Self {
+        if on && !crate::model::int8::has_vnni() {
+            eprintln!(
+                "warning: this CPU has no AVX-512 VNNI: the int8 decoder runs a slow scalar loop"
+            );
+        }
         self.int8 = on.then(|| Int8Decoder::new(&self.model.decoder));
         self
     }

@@ -1,0 +1,152 @@
+//! Multi-head attention for inference on flex, with heads merged on output:
+//! softmax(q kᵀ / √Dh) v per (batch, head), written straight into `[B, M, H·Dh]`.
+//!
+//! Why: composed from Burn ops, each head's scores are a flex matmul output (zeroed, then
+//! copied once more to realign its buffer), a softmax pass over them from memory, a second
+//! matmul and a strided copy to merge the heads: in the profile of the navigation step the
+//! zeroing, copies and merge took about 13 %. Here one head's scores live in one reused
+//! buffer that stays in cache, and both products are gemm calls on the tensors' data.
+//! Training (autodiff) and other backends keep the composed ops.
+
+use burn::tensor::{Tensor, TensorData};
+
+use super::activation::{fused_path, softmax_rows_in_place};
+use super::dinov3::{attention_core, merge_heads};
+
+/// Attention of `q` `[B, H, M, Dh]` over `k`, `v` `[B, H, N, Dh]` (no mask), heads merged:
+/// `[B, M, H·Dh]`.
+pub fn attention_merged(q: Tensor<4>, k: Tensor<4>, v: Tensor<4>) -> Tensor<3> {
+    if fused_path(&q) && !q.is_autodiff() && !k.is_autodiff() && !v.is_autodiff() {
+        fused(q, k, v)
+    } else {
+        merge_heads(attention_core(q, k, v))
+    }
+}
+
+fn fused(q: Tensor<4>, k: Tensor<4>, v: Tensor<4>) -> Tensor<3> {
+    let [b, h, m, dh] = q.dims();
+    let n = k.dims()[2];
+    assert!(
+        k.dims() == [b, h, n, dh] && v.dims() == [b, h, n, dh],
+        "attention: q {:?}, k {:?}, v {:?}",
+        q.dims(),
+        k.dims(),
+        v.dims()
+    );
+    let device = q.device();
+    // Contiguous `[B, H, rows, Dh]` (a copy only for views, as v's split heads).
+    let data = |t: Tensor<4>| {
+        t.into_data()
+            .try_into_vec::<f32>()
+            .expect("attention: f32 data")
+    };
+    let (q, k, v) = (data(q), data(k), data(v));
+    let mut out = vec![0.0f32; b * m * h * dh];
+    let mut scores = vec![0.0f32; m * n];
+    let scale = (dh as f32).powf(-0.5);
+    if m * n * dh > 0 {
+        for bi in 0..b {
+            for hi in 0..h {
+                let head = bi * h + hi;
+                let (qh, kh, vh) = (
+                    &q[head * m * dh..(head + 1) * m * dh],
+                    &k[head * n * dh..(head + 1) * n * dh],
+                    &v[head * n * dh..(head + 1) * n * dh],
+                );
+                // SAFETY: every matrix lies in its slice with the strides given: q [m, dh]
+                // and v [n, dh] row-major, kᵀ as k [n, dh] read column-major, the scores
+                // [m, n], and the output head at column hi·dh of rows of h·dh in batch bi.
+                unsafe {
+                    gemm::gemm(
+                        m,
+                        n,
+                        dh,
+                        scores.as_mut_ptr(),
+                        1,
+                        n as isize,
+                        false,
+                        qh.as_ptr(),
+                        1,
+                        dh as isize,
+                        kh.as_ptr(),
+                        dh as isize,
+                        1,
+                        0.0,
+                        1.0,
+                        false,
+                        false,
+                        false,
+                        gemm::Parallelism::None,
+                    );
+                }
+                softmax_rows_in_place(&mut scores, n, scale);
+                let dst = &mut out[bi * m * h * dh + hi * dh..];
+                assert!(
+                    dst.len() >= (m - 1) * h * dh + dh,
+                    "attention output bounds"
+                );
+                // SAFETY: as above; the rows of this head's output lie in `dst` (asserted).
+                unsafe {
+                    gemm::gemm(
+                        m,
+                        dh,
+                        n,
+                        dst.as_mut_ptr(),
+                        1,
+                        (h * dh) as isize,
+                        false,
+                        scores.as_ptr(),
+                        1,
+                        n as isize,
+                        vh.as_ptr(),
+                        1,
+                        dh as isize,
+                        0.0,
+                        1.0,
+                        false,
+                        false,
+                        false,
+                        gemm::Parallelism::None,
+                    );
+                }
+            }
+        }
+    }
+    Tensor::from_data(TensorData::new(out, [b, m, h * dh]), &device)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use burn::tensor::Device;
+
+    fn random(dims: [usize; 4], seed: u64, device: &Device) -> Tensor<4> {
+        let mut rng = crate::rng::SplitMix64::new(seed);
+        let v: Vec<f32> = (0..dims.iter().product())
+            .map(|_| rng.normal() as f32)
+            .collect();
+        Tensor::from_data(TensorData::new(v, dims), device)
+    }
+
+    /// The fused path against Burn's composed ops on flex autodiff (which does not take it):
+    /// fewer queries than keys (the decoder's readout tail), several batches and heads, and v
+    /// a strided view as the split heads give it.
+    #[test]
+    fn fused_attention_matches_the_composed_ops() {
+        let device = Device::flex();
+        let (b, h, m, n, dh) = (2, 3, 5, 7, 8);
+        let q = random([b, h, m, dh], 1, &device);
+        let k = random([b, h, n, dh], 2, &device);
+        let v = random([b, n, h, dh], 3, &device).swap_dims(1, 2);
+        let fused = attention_merged(q.clone(), k.clone(), v.clone());
+        let plain = attention_merged(q.autodiff(), k.autodiff(), v.autodiff()).inner();
+        assert_eq!(fused.dims(), [b, m, h * dh]);
+        let (a, e) = (
+            fused.into_data().try_to_vec::<f32>().unwrap(),
+            plain.into_data().try_to_vec::<f32>().unwrap(),
+        );
+        for (x, y) in a.iter().zip(&e) {
+            assert!((x - y).abs() <= 1e-5, "{x} vs {y}");
+        }
+    }
+}
