@@ -9,8 +9,8 @@ use burn::nn::{
 use burn::tensor::{Device, Tensor};
 
 use super::activation::{gelu, scaled_softmax, Rotary};
-use super::attention::attention_merged;
 use super::dinov3::{merge_heads, split_heads};
+use super::inference::attention_merged;
 use super::int8::Int8Linear;
 
 #[derive(Module, Debug)]
@@ -259,7 +259,7 @@ impl Int8Decoder {
 fn project(linear: &Linear, int8: Option<&Int8Linear>, x: Tensor<3>) -> Tensor<3> {
     match int8 {
         Some(q) => q.forward(x),
-        None => linear.forward(x),
+        None => super::inference::linear(linear, x),
     }
 }
 

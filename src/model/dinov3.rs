@@ -13,7 +13,7 @@ use burn::tensor::{Device, Tensor};
 use serde::{Deserialize, Serialize};
 
 use super::activation::{gelu, scaled_softmax, Rotary};
-use super::attention::attention_merged;
+use super::inference::{attention_merged, linear, linear_with};
 use super::weights::{self, HostTensor, WeightsError};
 
 /// Encoder sizes. Defaults are ViT-S/16 (`facebook/dinov3-vits16-pretrain-lvd1689m`); field names
@@ -331,13 +331,12 @@ impl Attention {
         if groups.len() < 2 {
             return self.forward_all(x, rope);
         }
-        use burn::tensor::module::linear;
         use rayon::prelude::*;
         let [_, _, c] = x.dims();
         let dh = c / self.num_heads;
         let columns = |l: &Linear, cols: std::ops::Range<usize>| {
             let w = l.weight.val().slice([0..c, cols.clone()]);
-            linear(x.clone(), w, l.bias.as_ref().map(|b| b.val().slice([cols])))
+            linear_with(x.clone(), w, l.bias.as_ref().map(|b| b.val().slice([cols])))
         };
         let parts: Vec<Tensor<3>> = groups
             .into_par_iter()
@@ -347,7 +346,7 @@ impl Attention {
                 let k = split_heads(columns(&self.k_proj, cols.clone()), n);
                 let v = split_heads(columns(&self.v_proj, cols.clone()), n);
                 let o = attention_merged(rope.apply(q), rope.apply(k), v);
-                linear(o, self.o_proj.weight.val().slice([cols, 0..c]), None)
+                linear_with(o, self.o_proj.weight.val().slice([cols, 0..c]), None)
             })
             .collect();
         let out = parts
@@ -362,11 +361,11 @@ impl Attention {
 
     fn forward_all(&self, x: Tensor<3>, rope: &Rotary) -> Tensor<3> {
         let h = self.num_heads;
-        let q = split_heads(self.q_proj.forward(x.clone()), h);
-        let k = split_heads(self.k_proj.forward(x.clone()), h);
-        let v = split_heads(self.v_proj.forward(x), h);
+        let q = split_heads(linear(&self.q_proj, x.clone()), h);
+        let k = split_heads(linear(&self.k_proj, x.clone()), h);
+        let v = split_heads(linear(&self.v_proj, x), h);
         let (q, k) = (rope.apply(q), rope.apply(k));
-        self.o_proj.forward(attention_merged(q, k, v))
+        linear(&self.o_proj, attention_merged(q, k, v))
     }
 }
 
@@ -381,9 +380,8 @@ impl Layer {
             .forward(self.norm1.forward(x.clone()), rope, shards);
         let x = x + self.layer_scale1.forward(a);
         let mlp = |x: Tensor<3>| {
-            let m = self.mlp.down_proj.forward(gelu(
-                self.mlp.up_proj.forward(self.norm2.forward(x.clone())),
-            ));
+            let up = linear(&self.mlp.up_proj, self.norm2.forward(x.clone()));
+            let m = linear(&self.mlp.down_proj, gelu(up));
             x + self.layer_scale2.forward(m)
         };
         let [b, n, c] = x.dims();

@@ -102,7 +102,11 @@ impl Int8Linear {
         let mut dims = x.dims();
         assert_eq!(dims[D - 1], self.k, "int8 linear: input width");
         let device = x.device();
-        let y = self.forward_rows(&values(x.into_data()));
+        let y = if super::activation::fused_path(&x) && !x.is_autodiff() {
+            self.forward_rows(super::inference::flex_rows(x).values())
+        } else {
+            self.forward_rows(&values(x.into_data()))
+        };
         dims[D - 1] = self.n;
         Tensor::from_data(TensorData::new(y, dims), &device)
     }

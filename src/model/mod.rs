@@ -3,10 +3,10 @@
 
 pub mod action_history;
 pub mod activation;
-pub mod attention;
 pub mod decoder;
 pub mod dinov3;
 pub mod fused;
+pub mod inference;
 pub mod int8;
 pub mod pretrained;
 pub mod projector;
