@@ -51,9 +51,8 @@ fn config(mode: Mode, ep: &str, node: &str, pubs: Vec<Topic>, subs: Vec<Topic>) 
 
 /// A router on a free 127.0.0.1 port, and its endpoint.
 fn router() -> (Bridge, String) {
-    let ep = format!("tcp/127.0.0.1:{}", bridge::free_local_port());
-    let r = Bridge::spawn(config(Mode::Router, &ep, "router", vec![], vec![])).expect("router");
-    (r, ep)
+    bridge::spawn_on_free_port(3, |ep| config(Mode::Router, ep, "router", vec![], vec![]))
+        .expect("router")
 }
 
 fn client(ep: &str, node: &str, pubs: Vec<Topic>, subs: Vec<Topic>) -> Bridge {

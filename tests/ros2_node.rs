@@ -8,7 +8,7 @@ use std::process::{Child, Command, Output, Stdio};
 use std::sync::OnceLock;
 use std::time::{Duration, Instant};
 
-use vista::ros2::bridge::{default_exe, free_local_port, Bridge, BridgeConfig, Mode};
+use vista::ros2::bridge::{default_exe, spawn_on_free_port, Bridge, BridgeConfig, Mode};
 
 /// A child process that is killed if the test ends early. Its stdout and stderr are drained
 /// by threads as it runs, so a chatty child never blocks on a full pipe.
@@ -88,19 +88,17 @@ impl Drop for Proc {
 /// The router every participant of one test connects to, on a free loopback port.
 fn router() -> (Bridge, String) {
     let exe = default_exe().expect("the vista-zenoh bridge must be built (see the README)");
-    let endpoint = format!("tcp/127.0.0.1:{}", free_local_port());
-    let router = Bridge::spawn(BridgeConfig {
-        exe,
+    spawn_on_free_port(3, |endpoint| BridgeConfig {
+        exe: exe.clone(),
         mode: Mode::Router,
         connect: vec![],
-        listen: vec![endpoint.clone()],
+        listen: vec![endpoint.to_owned()],
         domain: 0,
         node: "test_router".into(),
         publishers: vec![],
         subscribers: vec![],
     })
-    .expect("starting the router");
-    (router, endpoint)
+    .expect("starting the router")
 }
 
 const SCENARIO: &str = "sharp_turn";

@@ -170,6 +170,25 @@ pub fn free_local_port() -> u16 {
     l.local_addr().expect("local address").port()
 }
 
+/// Spawns the bridge `config` builds for a `tcp/127.0.0.1:PORT` endpoint on a free port, and
+/// returns it with that endpoint. The port is free when probed but may be taken before the
+/// bridge binds it (another process, a parallel test), so a failed start is retried on a new
+/// port, up to `tries` times; the last error is returned.
+pub fn spawn_on_free_port(
+    tries: usize,
+    config: impl Fn(&str) -> BridgeConfig,
+) -> Result<(Bridge, String)> {
+    let mut last = None;
+    for _ in 0..tries.max(1) {
+        let endpoint = format!("tcp/127.0.0.1:{}", free_local_port());
+        match Bridge::spawn(config(&endpoint)) {
+            Ok(b) => return Ok((b, endpoint)),
+            Err(e) => last = Some(e),
+        }
+    }
+    Err(last.expect("at least one try"))
+}
+
 /// A sample of the `subscriber`-th subscription: its CDR bytes, and when it was read.
 #[derive(Debug, Clone)]
 pub struct Received {
