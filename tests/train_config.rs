@@ -54,3 +54,23 @@ fn unknown_fields_are_rejected_by_name() {
         assert!(err.contains(field) && err.contains("bad.toml"), "{err}");
     }
 }
+
+#[test]
+fn a_negative_or_nan_turn_weight_is_rejected_by_name() {
+    let dir = tempfile::tempdir().unwrap();
+    for text in [
+        "[loss]\nturn_weight = -1.0\n",
+        "[loss]\nturn_weight = nan\n",
+    ] {
+        let p = dir.path().join("bad.toml");
+        std::fs::write(&p, text).unwrap();
+        let err = format!("{:#}", TrainConfig::from_file(&p).unwrap_err());
+        assert!(
+            err.contains("loss.turn_weight") && err.contains("bad.toml"),
+            "{err}"
+        );
+    }
+    let p = dir.path().join("ok.toml");
+    std::fs::write(&p, "[loss]\nturn_weight = 3.0\n").unwrap();
+    assert_eq!(TrainConfig::from_file(&p).unwrap().loss.turn_weight, 3.0);
+}

@@ -421,3 +421,44 @@ fn a_step_split_over_threads_matches_the_one_thread_step() {
         common::assert_same_step(&format!("{threads} threads"), &run(threads), &one);
     }
 }
+
+/// `loss.turn_weight`: the step is the paper's step on the turn-weighted mask, it changes the
+/// action loss, and split over threads it still gives the one-thread step (the shards' shares
+/// come from the weighted mask).
+#[test]
+fn a_turn_weighted_step_weighs_the_mask_and_splits_over_threads() {
+    let _rng = BURN_RNG.lock().unwrap_or_else(|e| e.into_inner());
+    let dir = tempfile::tempdir().unwrap();
+    let device = Device::flex();
+    let src = MemSource::new(6, &device);
+    let batch = src.batches(0, 0, 5).next().unwrap().unwrap();
+    let mut cfg = config(dir.path());
+    cfg.model.dropout = 0.0;
+    let run = |threads, alpha, batch: &vista::data::loader::Batch| {
+        let mut c = cfg.clone();
+        c.train.threads = threads;
+        c.loss.turn_weight = alpha;
+        fresh(&c, &device).micro_step(batch, 0).unwrap()
+    };
+    let host = |t: burn::tensor::Tensor<1>| t.to_data().try_into_vec_as::<f32>().unwrap();
+    let mask = host(batch.action_mask.clone());
+    let action = host(batch.action.clone().reshape([5 * 5 * 4]));
+    let w = vista::train::loss::turn_weights(&mask, &action, 5, 3.0);
+    assert!(
+        w.iter().zip(&mask).any(|(w, m)| *m > 0.0 && *w > 1.5),
+        "{w:?}"
+    );
+    let mut by_hand = batch.clone();
+    by_hand.action_mask = burn::tensor::Tensor::from_data(
+        burn::tensor::TensorData::new(w, [5]),
+        &batch.action_mask.device(),
+    );
+    let weighted = run(1, 3.0, &batch);
+    common::assert_same_step("weighted = mask by hand", &weighted, &run(1, 0.0, &by_hand));
+    let (a, p) = (
+        host(weighted.0.action.clone())[0],
+        host(run(1, 0.0, &batch).0.action.clone())[0],
+    );
+    assert!((a - p).abs() > 1e-3 * p.abs(), "weighted {a}, plain {p}");
+    common::assert_same_step("2 threads, weighted", &run(2, 3.0, &batch), &weighted);
+}

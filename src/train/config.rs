@@ -187,6 +187,12 @@ impl TrainConfig {
         {
             return Err("optim.clip_grad_value must be > 0 (or absent)".into());
         }
+        let tw = self.loss.turn_weight;
+        if !(tw.is_finite() && tw >= 0.0) {
+            return Err(format!(
+                "loss.turn_weight must be a finite number ≥ 0, got {tw}"
+            ));
+        }
         if self.model.context != self.data.sample.context
             || self.model.horizon != self.data.sample.horizon
         {

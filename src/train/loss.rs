@@ -13,6 +13,12 @@ pub struct LossConfig {
     pub lambda: f64,
     /// μ: scale of the distance loss (its values are ~100× larger than the action loss's).
     pub mu: f64,
+    /// α ≥ 0: in training, each labelled sample's action loss weighs 1 + α·|ψ_ℓ|/(π/2), ψ_ℓ
+    /// the heading change at the last waypoint (so a 90° turn weighs 1 + α). Turns are few in
+    /// driving data, and at a junction only the goal image tells which way, so the paper's
+    /// uniform weights let a model that drives straight score well. 0 (the default) is the
+    /// paper's loss; evaluation metrics are always unweighted.
+    pub turn_weight: f64,
 }
 
 impl Default for LossConfig {
@@ -20,6 +26,7 @@ impl Default for LossConfig {
         Self {
             lambda: 0.5,
             mu: 0.01,
+            turn_weight: 0.0,
         }
     }
 }
@@ -80,6 +87,24 @@ impl LossOutput {
     }
 }
 
+/// Per-sample action weights for [`LossConfig::turn_weight`]: `mask[i]·(1 + α·|ψ_ℓ|/(π/2))`
+/// from row-major labels `[B, ℓ, 4]` (x/φ, y/φ, cos ψ, sin ψ), ψ_ℓ in [−π, π]. Linear in |ψ|
+/// rather than 1 − cos ψ, because a slow drive's horizon spans a few decimetres, where even a
+/// corner turns the heading by only 0.2–0.5 rad. A non-finite heading counts as straight, so a
+/// bad label never gets a large weight.
+pub fn turn_weights(mask: &[f32], action: &[f32], horizon: usize, alpha: f64) -> Vec<f32> {
+    let per = horizon * 4;
+    mask.iter()
+        .enumerate()
+        .map(|(i, &m)| {
+            let last = &action[i * per + per - 4..i * per + per];
+            let psi = (last[3] as f64).atan2(last[2] as f64).abs();
+            let turn = if psi.is_finite() { psi } else { 0.0 };
+            (m as f64 * (1.0 + alpha * turn / std::f64::consts::FRAC_PI_2)) as f32
+        })
+        .collect()
+}
+
 /// The authors' reduction: mean over the batch of masked per-sample values, divided by
 /// (mask mean + 0.01) so a batch with few valid actions is not under-weighted.
 fn action_reduce(per_sample: Tensor<1>, mask: &Tensor<1>) -> Tensor<1> {
@@ -122,5 +147,46 @@ pub fn vista_loss(out: &VistaOutput, labels: &Labels, cfg: &LossConfig) -> LossO
         distance,
         cos_sim,
         multi_cos_sim,
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::turn_weights;
+
+    /// One sample of ℓ = 2 waypoints whose last heading is `psi`.
+    fn labels(psi: f32) -> Vec<f32> {
+        vec![1.0, 0.0, 1.0, 0.0, 2.0, 0.5, psi.cos(), psi.sin()]
+    }
+
+    #[test]
+    fn turn_weights_grow_with_the_last_heading_change() {
+        let mut action = labels(0.0);
+        action.extend(labels(std::f32::consts::FRAC_PI_2));
+        action.extend(labels(-std::f32::consts::PI));
+        action.extend(labels(std::f32::consts::FRAC_PI_2));
+        let w = turn_weights(&[1.0, 1.0, 1.0, 0.0], &action, 2, 3.0);
+        // straight 1, a 90° turn (either side) 1 + α, a U-turn 1 + 2α, and unlabelled stays 0.
+        let want = [1.0, 4.0, 7.0, 0.0];
+        for (a, b) in w.iter().zip(want) {
+            assert!((a - b).abs() < 1e-5, "{w:?}");
+        }
+        // Half a right angle weighs half as much more; scaled (cos, sin) give the same weight,
+        // and a zero or NaN heading counts as straight.
+        let mut odd = labels(std::f32::consts::FRAC_PI_4);
+        odd[6] *= 5.0;
+        odd[7] *= 5.0;
+        odd.extend([0.0; 4].iter().chain(&[0.0; 4]));
+        odd.extend([0.0, 0.0, 1.0, 0.0, 1.0, 0.0, f32::NAN, 0.5]);
+        let w = turn_weights(&[1.0, 1.0, 1.0], &odd, 2, 3.0);
+        assert!(
+            (w[0] - 2.5).abs() < 1e-5 && w[1] == 1.0 && w[2] == 1.0,
+            "{w:?}"
+        );
+        // α = 0 is the paper's loss: the weights are the mask.
+        assert_eq!(
+            turn_weights(&[1.0, 0.0], &labels(1.0).repeat(2), 2, 0.0),
+            [1.0, 0.0]
+        );
     }
 }

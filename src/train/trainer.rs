@@ -10,7 +10,7 @@ use std::path::{Path, PathBuf};
 use std::time::Instant;
 
 use burn::module::Module;
-use burn::tensor::{Device, Tensor};
+use burn::tensor::{Device, Tensor, TensorData};
 use serde::{Deserialize, Serialize};
 
 use super::checkpoint::{self, Checkpoint, TrainState, META_TRAIN_CONFIG};
@@ -401,6 +401,14 @@ impl Trainer {
         ));
         let mut rng = SplitMix64::derive(seed, &[0x0_2095, step, micro as u64]);
         let scale = Dinov3::draw_rope_scale(self.config.model.encoder.pos_embed_rescale, &mut rng);
+        let weighted;
+        let batch = match self.config.loss.turn_weight {
+            a if a > 0.0 => {
+                weighted = turn_weighted(batch, a)?;
+                &weighted
+            }
+            _ => batch,
+        };
         let n = batch.len();
         let ranges = crate::model::vista::row_shards(n, self.threads);
         if ranges.len() == 1 {
@@ -794,6 +802,23 @@ pub fn evaluate(
         cos_sim: per_label(cos),
         action_samples: labelled,
     })
+}
+
+/// `batch` with its action mask replaced by [`crate::train::loss::turn_weights`]: the shards'
+/// shares and the loss's (mask mean + 0.01) denominator then both use the weighted mask.
+fn turn_weighted(batch: &Batch, alpha: f64) -> anyhow::Result<Batch> {
+    let read = |t: Tensor<1>, what: &str| {
+        t.to_data()
+            .try_into_vec_as::<f32>()
+            .map_err(|e| anyhow::anyhow!("reading the {what}: {e:?}"))
+    };
+    let mask = read(batch.action_mask.clone(), "action mask")?;
+    let [b, l, _] = batch.action.dims();
+    let action = read(batch.action.clone().reshape([b * l * 4]), "action labels")?;
+    let w = crate::train::loss::turn_weights(&mask, &action, l, alpha);
+    let mut out = batch.clone();
+    out.action_mask = Tensor::from_data(TensorData::new(w, [b]), &batch.action_mask.device());
+    Ok(out)
 }
 
 /// Samples whose action label counts (mask values are 0 or 1).
