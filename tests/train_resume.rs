@@ -400,17 +400,24 @@ fn eval_action_loss_is_over_labelled_samples_and_absent_when_all_are_masked() {
     assert!(none.loss.is_finite() && none.distance_loss > 0.0);
 }
 
+/// A 5-row batch of the in-memory source and a dropout-free config for one-step checks; the
+/// directory must outlive the config.
+fn one_step_setup(dir: &std::path::Path) -> (Device, vista::data::loader::Batch, TrainConfig) {
+    let device = Device::flex();
+    let src = MemSource::new(6, &device);
+    let batch = src.batches(0, 0, 5).next().unwrap().unwrap();
+    let mut cfg = config(dir);
+    cfg.model.dropout = 0.0;
+    (device, batch, cfg)
+}
+
 /// Rows split over threads (data parallel within the step) give the one-thread losses and
 /// gradients, up to float summation order.
 #[test]
 fn a_step_split_over_threads_matches_the_one_thread_step() {
     let _rng = BURN_RNG.lock().unwrap_or_else(|e| e.into_inner());
     let dir = tempfile::tempdir().unwrap();
-    let device = Device::flex();
-    let src = MemSource::new(6, &device);
-    let batch = src.batches(0, 0, 5).next().unwrap().unwrap();
-    let mut cfg = config(dir.path());
-    cfg.model.dropout = 0.0;
+    let (device, batch, cfg) = one_step_setup(dir.path());
     let run = |threads| {
         let mut c = cfg.clone();
         c.train.threads = threads;
@@ -429,18 +436,14 @@ fn a_step_split_over_threads_matches_the_one_thread_step() {
 fn a_turn_weighted_step_weighs_the_mask_and_splits_over_threads() {
     let _rng = BURN_RNG.lock().unwrap_or_else(|e| e.into_inner());
     let dir = tempfile::tempdir().unwrap();
-    let device = Device::flex();
-    let src = MemSource::new(6, &device);
-    let batch = src.batches(0, 0, 5).next().unwrap().unwrap();
-    let mut cfg = config(dir.path());
-    cfg.model.dropout = 0.0;
+    let (device, batch, cfg) = one_step_setup(dir.path());
     let run = |threads, alpha, batch: &vista::data::loader::Batch| {
         let mut c = cfg.clone();
         c.train.threads = threads;
         c.loss.turn_weight = alpha;
         fresh(&c, &device).micro_step(batch, 0).unwrap()
     };
-    let host = |t: burn::tensor::Tensor<1>| t.to_data().try_into_vec_as::<f32>().unwrap();
+    let host = |t: Tensor<1>| t.to_data().try_into_vec_as::<f32>().unwrap();
     let mask = host(batch.action_mask.clone());
     let action = host(batch.action.clone().reshape([5 * 5 * 4]));
     let w = vista::train::loss::turn_weights(&mask, &action, 5, 3.0);
@@ -449,10 +452,7 @@ fn a_turn_weighted_step_weighs_the_mask_and_splits_over_threads() {
         "{w:?}"
     );
     let mut by_hand = batch.clone();
-    by_hand.action_mask = burn::tensor::Tensor::from_data(
-        burn::tensor::TensorData::new(w, [5]),
-        &batch.action_mask.device(),
-    );
+    by_hand.action_mask = Tensor::from_data(TensorData::new(w, [5]), &batch.action_mask.device());
     let weighted = run(1, 3.0, &batch);
     common::assert_same_step("weighted = mask by hand", &weighted, &run(1, 0.0, &by_hand));
     let (a, p) = (
