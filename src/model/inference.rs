@@ -7,7 +7,9 @@
 //! In the profile of the navigation step the zeroing, copies and merge took about 13 %.
 //! Here a linear layer's output starts as its bias and gemm accumulates into it, and one
 //! head's scores live in one reused buffer that stays in cache, the heads written straight
-//! into `[B, M, H·Dh]`. Training (autodiff) and other backends keep Burn's ops.
+//! into `[B, M, H·Dh]`. Under autodiff the linear layers take the same kernel, with its
+//! backward, through [`super::fused_linear`]; attention there, and other backends, keep Burn's
+//! ops.
 
 use burn::backend::Flex;
 use burn::nn::Linear;
@@ -34,75 +36,12 @@ pub fn linear<const D: usize>(layer: &Linear, x: Tensor<D>) -> Tensor<D> {
 /// `x · w + b` for `w` `[k, n]`, as Burn's `module::linear`; `w` may be a strided view (a
 /// column or row slice of a weight).
 pub fn linear_with<const D: usize>(x: Tensor<D>, w: Tensor<2>, b: Option<Tensor<1>>) -> Tensor<D> {
-    let fast = fused_path(&x) && !x.is_autodiff() && !w.is_autodiff() && w.dtype() == x.dtype();
-    if !fast {
-        return burn::tensor::module::linear(x, w, b);
+    if fused_path(&x) && w.dtype() == x.dtype() {
+        // One kernel for inference and training: under autodiff it also records the backward.
+        super::fused_linear::linear(x, w, b)
+    } else {
+        burn::tensor::module::linear(x, w, b)
     }
-    let [k, n] = w.dims();
-    let mut dims = x.dims();
-    assert_eq!(
-        dims[D - 1],
-        k,
-        "linear: input width {} vs weight {k} × {n}",
-        dims[D - 1]
-    );
-    let device = x.device();
-    let x = flex_rows(x);
-    let xs = x.values();
-    let m = xs.len() / k.max(1);
-    let w = w.try_into_primitive::<Flex>().expect("linear: flex weight");
-    let (start, strides) = (w.layout().start_offset(), w.layout().strides().to_vec());
-    let ws: &[f32] = w.storage();
-    let mut out = match b {
-        Some(b) => {
-            let b = b
-                .into_data()
-                .try_into_vec::<f32>()
-                .expect("linear: f32 bias");
-            assert_eq!(b.len(), n, "linear: bias of {} for {n} outputs", b.len());
-            let mut out = Vec::with_capacity(m * n);
-            (0..m).for_each(|_| out.extend_from_slice(&b));
-            out
-        }
-        None => vec![0.0f32; m * n],
-    };
-    // The last element the strides reach must lie in the weight's storage.
-    let reach = |i: usize, s: isize| (i.saturating_sub(1)) as isize * s;
-    let last = start as isize + reach(k, strides[0]) + reach(n, strides[1]);
-    assert!(
-        strides.iter().all(|&s| s >= 0) && (last as usize) < ws.len().max(1),
-        "linear: weight layout {strides:?} from {start} outside {} values",
-        ws.len()
-    );
-    if m * n * k > 0 {
-        // SAFETY: x is [m, k] row-major, out [m, n] row-major, and w's k × n elements at
-        // `start + i·strides[0] + j·strides[1]` lie in its storage (asserted above).
-        unsafe {
-            gemm::gemm(
-                m,
-                n,
-                k,
-                out.as_mut_ptr(),
-                1,
-                n as isize,
-                true,
-                xs.as_ptr(),
-                1,
-                k as isize,
-                ws.as_ptr().add(start),
-                strides[1],
-                strides[0],
-                1.0,
-                1.0,
-                false,
-                false,
-                false,
-                gemm::Parallelism::None,
-            );
-        }
-    }
-    dims[D - 1] = n;
-    Tensor::from_data(TensorData::new(out, dims), &device)
 }
 
 /// A flex f32 tensor's values in row-major order: its own buffer when it is contiguous (it
@@ -231,7 +170,7 @@ mod tests {
         Tensor::from_data(TensorData::new(v, dims), device)
     }
 
-    /// The direct linear layer against Burn's (on flex autodiff, which does not take it), with
+    /// The direct linear layer against Burn's `module::linear` (called directly), with
     /// and without a bias, on strided and offset inputs and on slices of the weight.
     #[test]
     fn linear_matches_burns() {

@@ -6,6 +6,7 @@ pub mod activation;
 pub mod decoder;
 pub mod dinov3;
 pub mod fused;
+pub mod fused_linear;
 pub mod inference;
 pub mod int8;
 pub mod pretrained;
