@@ -79,21 +79,22 @@ fn the_trained_model_takes_the_hallway_to_the_goal_and_an_untrained_one_does_not
     );
 }
 
-#[test]
-fn the_trained_vista_takes_the_sharp_turn_to_the_goal() {
-    // README: 20 of 20 trials of cell A on seed 1.
+/// The committed sim VISTA's trial on sharp_turn seed 1 (README: 20 of 20 in cell A) ends in
+/// success, with the f32 or the int8 decoder.
+fn sim_vista_takes_the_sharp_turn(int8: bool) {
     let device = Device::flex();
     let (model, cfg, frames) = load_checkpoint(&checkpoint("sim_vista"), &device).unwrap();
     assert!(cfg.use_action_history);
     let opts = TrialOptions {
         frames,
+        int8,
         ..TrialOptions::default()
     };
     let r = trial_on(1, model, &cfg, &opts);
     assert_eq!(
         r.metrics.outcome,
         Outcome::Success,
-        "{:.1} m driven, {:.1} m along the route, goal error {:?}",
+        "int8 {int8}: {:.1} m driven, {:.1} m along the route, goal error {:?}",
         r.metrics.path_length_m,
         r.metrics.progress_m,
         r.metrics.goal_error_m
@@ -101,21 +102,11 @@ fn the_trained_vista_takes_the_sharp_turn_to_the_goal() {
 }
 
 #[test]
+fn the_trained_vista_takes_the_sharp_turn_to_the_goal() {
+    sim_vista_takes_the_sharp_turn(false);
+}
+
+#[test]
 fn the_trained_vista_takes_the_sharp_turn_with_an_int8_decoder() {
-    let device = Device::flex();
-    let (model, cfg, frames) = load_checkpoint(&checkpoint("sim_vista"), &device).unwrap();
-    let opts = TrialOptions {
-        frames,
-        int8: true,
-        ..TrialOptions::default()
-    };
-    let r = trial_on(1, model, &cfg, &opts);
-    assert_eq!(
-        r.metrics.outcome,
-        Outcome::Success,
-        "int8: {:.1} m driven, {:.1} m along the route, goal error {:?}",
-        r.metrics.path_length_m,
-        r.metrics.progress_m,
-        r.metrics.goal_error_m
-    );
+    sim_vista_takes_the_sharp_turn(true);
 }

@@ -380,20 +380,25 @@ mod tests {
     use super::*;
     use burn::tensor::TensorData;
 
-    /// The int8 decoder stays within a few percent of f32 (and really runs: the outputs are
-    /// not f32's bits); another decoder's quantized weights are far off.
-    #[test]
-    fn the_int8_decoder_is_close_to_f32() {
-        let device = Device::flex();
-        let cfg = DecoderConfig {
+    /// A 2-layer, 4-head decoder over 3 frames, without dropout.
+    fn small(d_model: usize) -> DecoderConfig {
+        DecoderConfig {
             frames: 3,
-            d_model: 64,
+            d_model,
             num_heads: 4,
             num_layers: 2,
             ff_mult: 4,
             dropout: 0.0,
             rope_base: 100.0,
-        };
+        }
+    }
+
+    /// The int8 decoder stays within a few percent of f32 (and really runs: the outputs are
+    /// not f32's bits); another decoder's quantized weights are far off.
+    #[test]
+    fn the_int8_decoder_is_close_to_f32() {
+        let device = Device::flex();
+        let cfg = small(64);
         let dec = cfg.init(&device);
         let (b, n) = (3, 3 * 6 + 4);
         let mut rng = crate::rng::SplitMix64::new(8);
@@ -430,15 +435,7 @@ mod tests {
     #[test]
     fn the_tail_is_the_full_decoders_last_rows() {
         for device in [Device::flex(), Device::flex().autodiff()] {
-            let cfg = DecoderConfig {
-                frames: 3,
-                d_model: 32,
-                num_heads: 4,
-                num_layers: 2,
-                ff_mult: 4,
-                dropout: 0.0,
-                rope_base: 100.0,
-            };
+            let cfg = small(32);
             let dec = cfg.init(&device);
             let grid = (2, 3);
             let (b, n) = (2, 3 * 6 + 4);

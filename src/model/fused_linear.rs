@@ -17,6 +17,8 @@ use burn::backend::tensor::FloatTensor;
 use burn::backend::{backend_extension, Autodiff, Backend, Dispatch, Flex};
 use burn::tensor::{DType, Tensor, TensorData};
 
+use super::inference::{f32_rows, f32_values, gemm_into};
+
 /// The custom ops; `Autodiff<Flex>` records one backward step for each.
 #[backend_extension(Flex, Autodiff)]
 pub trait LinearOps: Backend {
@@ -28,21 +30,6 @@ pub trait LinearOps: Backend {
     ) -> FloatTensor<Self>;
     /// `x` `[.., k]` · `w` `[k, n]` (a layer without bias, as DINOv3's key projection).
     fn fused_linear_no_bias(x: FloatTensor<Self>, w: FloatTensor<Self>) -> FloatTensor<Self>;
-}
-
-/// A flex f32 tensor as row-major values (a copy only for views).
-fn rows(t: FlexTensor) -> FlexTensor {
-    assert_eq!(t.dtype(), DType::F32, "fused linear: f32 tensors only");
-    if t.is_contiguous() {
-        t
-    } else {
-        t.to_contiguous()
-    }
-}
-
-fn values(t: &FlexTensor) -> &[f32] {
-    let start = t.layout().start_offset();
-    &t.storage::<f32>()[start..start + t.layout().num_elements()]
 }
 
 /// `w`'s `[k, n]`, first element and (row, column) strides, checked to stay in its storage.
@@ -63,8 +50,8 @@ fn weight_view(w: &FlexTensor) -> ([usize; 2], usize, [isize; 2]) {
     ([k, n], start, [strides[0], strides[1]])
 }
 
-/// `rows × cols` values that `fill` writes completely through the pointer it gets (gemm with
-/// `read_dst = false`), so they are never zeroed first; 0 × anything is an empty vector.
+/// `len` values that `fill` writes completely through the pointer it gets (gemm with
+/// `read_dst = false`), so they are never zeroed first.
 fn written(len: usize, fill: impl FnOnce(*mut f32)) -> Vec<f32> {
     let mut v = Vec::<f32>::with_capacity(len);
     if len > 0 {
@@ -76,63 +63,24 @@ fn written(len: usize, fill: impl FnOnce(*mut f32)) -> Vec<f32> {
     v
 }
 
-/// `dst[r × c] (row-major) = lhs · rhs`, lhs `r × inner` and rhs `inner × c` given by
-/// (column, row) strides from their first elements.
-///
-/// # Safety
-/// Every element the strides reach must lie in the slices behind `lhs` and `rhs`, and `dst`
-/// must hold `r · c` writable values.
-#[allow(clippy::too_many_arguments)]
-unsafe fn product(
-    (r, c, inner): (usize, usize, usize),
-    dst: *mut f32,
-    read_dst: bool,
-    lhs: *const f32,
-    (lhs_cs, lhs_rs): (isize, isize),
-    rhs: *const f32,
-    (rhs_cs, rhs_rs): (isize, isize),
-) {
-    gemm::gemm(
-        r,
-        c,
-        inner,
-        dst,
-        1,
-        c as isize,
-        read_dst,
-        lhs,
-        lhs_cs,
-        lhs_rs,
-        rhs,
-        rhs_cs,
-        rhs_rs,
-        1.0,
-        1.0,
-        false,
-        false,
-        false,
-        gemm::Parallelism::None,
-    );
-}
-
 /// The forward on flex: the output starts as the bias (or is written whole) and gemm
 /// accumulates `x · w` into it.
 fn forward(x: FlexTensor, w: &FlexTensor, bias: Option<FlexTensor>) -> FlexTensor {
     let ([k, n], start, [s0, s1]) = weight_view(w);
-    let x = rows(x);
+    let x = f32_rows(x);
     let mut dims = x.layout().shape().to_vec();
     assert_eq!(
         dims.last().copied(),
         Some(k),
         "fused linear: input {dims:?} for a {k} × {n} weight"
     );
-    let xs = values(&x);
+    let xs = f32_values(&x);
     let m = xs.len() / k.max(1);
     let ws = w.storage::<f32>()[start..].as_ptr();
     let out = match bias {
         Some(b) => {
-            let b = rows(b);
-            let b = values(&b);
+            let b = f32_rows(b);
+            let b = f32_values(&b);
             assert_eq!(
                 b.len(),
                 n,
@@ -144,9 +92,9 @@ fn forward(x: FlexTensor, w: &FlexTensor, bias: Option<FlexTensor>) -> FlexTenso
             if m * n * k > 0 {
                 // SAFETY: x is [m, k] row-major, out [m, n], w's k × n elements checked.
                 unsafe {
-                    product(
+                    gemm_into(
                         (m, n, k),
-                        out.as_mut_ptr(),
+                        (out.as_mut_ptr(), n as isize),
                         true,
                         xs.as_ptr(),
                         (1, k as isize),
@@ -160,9 +108,9 @@ fn forward(x: FlexTensor, w: &FlexTensor, bias: Option<FlexTensor>) -> FlexTenso
         None if k == 0 => vec![0.0; m * n],
         // SAFETY: as above; gemm writes every output value.
         None => written(m * n, |dst| unsafe {
-            product(
+            gemm_into(
                 (m, n, k),
-                dst,
+                (dst, n as isize),
                 false,
                 xs.as_ptr(),
                 (1, k as isize),
@@ -183,11 +131,11 @@ struct LinearBackward;
 
 fn backward_step<const N: usize>(ops: Ops<State, N>, grads: &mut Gradients) {
     let (x, w) = ops.state;
-    let g = rows(grads.consume::<Flex>(&ops.node));
-    let gs = values(&g);
+    let g = f32_rows(grads.consume::<Flex>(&ops.node));
+    let gs = f32_values(&g);
     let ([k, n], start, [s0, s1]) = weight_view(&w);
-    let x = rows(x);
-    let xs = values(&x);
+    let x = f32_rows(x);
+    let xs = f32_values(&x);
     let m = xs.len() / k.max(1);
     assert_eq!(
         gs.len(),
@@ -204,9 +152,9 @@ fn backward_step<const N: usize>(ops: Ops<State, N>, grads: &mut Gradients) {
         } else {
             // SAFETY: g is [m, n] row-major; wᵀ's element (j, i) is w's (i, j), checked.
             written(m * k, |dst| unsafe {
-                product(
+                gemm_into(
                     (m, k, n),
-                    dst,
+                    (dst, k as isize),
                     false,
                     gs.as_ptr(),
                     (1, n as isize),
@@ -225,9 +173,9 @@ fn backward_step<const N: usize>(ops: Ops<State, N>, grads: &mut Gradients) {
         } else {
             // SAFETY: xᵀ's element (i, r) is x's (r, i) of the [m, k] rows; g is [m, n].
             written(k * n, |dst| unsafe {
-                product(
+                gemm_into(
                     (k, n, m),
-                    dst,
+                    (dst, n as isize),
                     false,
                     xs.as_ptr(),
                     (k as isize, 1),
@@ -292,6 +240,8 @@ impl<C: CheckpointStrategy> LinearOps for Autodiff<Flex, C> {
             .stateful()
         {
             OpsKind::Tracked(prep) => {
+                // Row-major once, for the forward and the saved copy alike.
+                let x = f32_rows(x);
                 let y = forward(x.clone(), &w, Some(b));
                 prep.finish((x, w), y)
             }
@@ -307,6 +257,7 @@ impl<C: CheckpointStrategy> LinearOps for Autodiff<Flex, C> {
             .stateful()
         {
             OpsKind::Tracked(prep) => {
+                let x = f32_rows(x);
                 let y = forward(x.clone(), &w, None);
                 prep.finish((x, w), y)
             }

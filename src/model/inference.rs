@@ -11,9 +11,10 @@
 //! backward, through [`super::fused_linear`]; attention there, and other backends, keep Burn's
 //! ops.
 
+use burn::backend::flex::FlexTensor;
 use burn::backend::Flex;
 use burn::nn::Linear;
-use burn::tensor::{Tensor, TensorData};
+use burn::tensor::{DType, Tensor, TensorData};
 
 use super::activation::{fused_path, softmax_rows_in_place};
 use super::dinov3::{attention_core, merge_heads};
@@ -46,23 +47,76 @@ pub fn linear_with<const D: usize>(x: Tensor<D>, w: Tensor<2>, b: Option<Tensor<
 
 /// A flex f32 tensor's values in row-major order: its own buffer when it is contiguous (it
 /// is often shared, as q, k and v read one input, and `into_data` would copy it).
-pub(super) struct FlexRows(burn::backend::flex::FlexTensor);
+pub(super) struct FlexRows(FlexTensor);
 
 impl FlexRows {
     pub(super) fn values(&self) -> &[f32] {
-        let start = self.0.layout().start_offset();
-        &self.0.storage::<f32>()[start..start + self.0.layout().num_elements()]
+        f32_values(&self.0)
     }
 }
 
 /// `x` (on flex, f32, not autodiff: see [`fused_path`]) as [`FlexRows`].
 pub(super) fn flex_rows<const D: usize>(x: Tensor<D>) -> FlexRows {
-    let x = x.try_into_primitive::<Flex>().expect("a flex tensor");
-    FlexRows(if x.is_contiguous() {
-        x
+    FlexRows(f32_rows(
+        x.try_into_primitive::<Flex>().expect("a flex tensor"),
+    ))
+}
+
+/// A flex f32 tensor laid out row-major (a copy only for views).
+pub(super) fn f32_rows(t: FlexTensor) -> FlexTensor {
+    assert_eq!(t.dtype(), DType::F32, "direct kernels: f32 tensors only");
+    if t.is_contiguous() {
+        t
     } else {
-        x.to_contiguous()
-    })
+        t.to_contiguous()
+    }
+}
+
+/// The values of a contiguous flex f32 tensor ([`f32_rows`]), from its first element.
+pub(super) fn f32_values(t: &FlexTensor) -> &[f32] {
+    let start = t.layout().start_offset();
+    &t.storage::<f32>()[start..start + t.layout().num_elements()]
+}
+
+/// `dst = lhs · rhs` (`+ dst` when `read_dst`) for an `r × inner` lhs and an `inner × c` rhs,
+/// each given by its first element and its (column, row) strides; dst's rows are `dst_rs`
+/// apart, its columns adjacent. One thread: the callers split work themselves.
+///
+/// # Safety
+/// Every element the strides reach must lie in the allocations behind `lhs` and `rhs`, and
+/// `dst` must hold the `r` rows of `c` values at that row stride, writable (and initialized
+/// when `read_dst`).
+#[allow(clippy::too_many_arguments)]
+pub(super) unsafe fn gemm_into(
+    (r, c, inner): (usize, usize, usize),
+    (dst, dst_rs): (*mut f32, isize),
+    read_dst: bool,
+    lhs: *const f32,
+    (lhs_cs, lhs_rs): (isize, isize),
+    rhs: *const f32,
+    (rhs_cs, rhs_rs): (isize, isize),
+) {
+    gemm::gemm(
+        r,
+        c,
+        inner,
+        dst,
+        1,
+        dst_rs,
+        read_dst,
+        lhs,
+        lhs_cs,
+        lhs_rs,
+        rhs,
+        rhs_cs,
+        rhs_rs,
+        1.0,
+        1.0,
+        false,
+        false,
+        false,
+        gemm::Parallelism::None,
+    );
 }
 
 fn fused(q: Tensor<4>, k: Tensor<4>, v: Tensor<4>) -> Tensor<3> {
@@ -99,26 +153,14 @@ fn fused(q: Tensor<4>, k: Tensor<4>, v: Tensor<4>) -> Tensor<3> {
                 // and v [n, dh] row-major, kᵀ as k [n, dh] read column-major, the scores
                 // [m, n], and the output head at column hi·dh of rows of h·dh in batch bi.
                 unsafe {
-                    gemm::gemm(
-                        m,
-                        n,
-                        dh,
-                        scores.as_mut_ptr(),
-                        1,
-                        n as isize,
+                    gemm_into(
+                        (m, n, dh),
+                        (scores.as_mut_ptr(), n as isize),
                         false,
                         qh.as_ptr(),
-                        1,
-                        dh as isize,
+                        (1, dh as isize),
                         kh.as_ptr(),
-                        dh as isize,
-                        1,
-                        0.0,
-                        1.0,
-                        false,
-                        false,
-                        false,
-                        gemm::Parallelism::None,
+                        (dh as isize, 1),
                     );
                 }
                 softmax_rows_in_place(&mut scores, n, scale);
@@ -129,26 +171,14 @@ fn fused(q: Tensor<4>, k: Tensor<4>, v: Tensor<4>) -> Tensor<3> {
                 );
                 // SAFETY: as above; the rows of this head's output lie in `dst` (asserted).
                 unsafe {
-                    gemm::gemm(
-                        m,
-                        dh,
-                        n,
-                        dst.as_mut_ptr(),
-                        1,
-                        (h * dh) as isize,
+                    gemm_into(
+                        (m, dh, n),
+                        (dst.as_mut_ptr(), (h * dh) as isize),
                         false,
                         scores.as_ptr(),
-                        1,
-                        n as isize,
+                        (1, n as isize),
                         vh.as_ptr(),
-                        1,
-                        dh as isize,
-                        0.0,
-                        1.0,
-                        false,
-                        false,
-                        false,
-                        gemm::Parallelism::None,
+                        (1, dh as isize),
                     );
                 }
             }

@@ -417,11 +417,7 @@ impl Trainer {
         // Each shard's share of the batch's loss: the distance term is a mean over rows, the
         // action term a masked sum over the whole batch's (mask count + 0.01 n) (`vista_loss`),
         // so the shards' weighted losses and gradients add up to the whole batch's.
-        let mask: Vec<f32> = batch
-            .action_mask
-            .to_data()
-            .try_into_vec_as::<f32>()
-            .map_err(|e| anyhow::anyhow!("reading the action mask: {e:?}"))?;
+        let mask = host_values(batch.action_mask.clone(), "action mask")?;
         let denom = |r: &std::ops::Range<usize>| {
             mask[r.clone()].iter().map(|&m| m as f64).sum::<f64>() + 0.01 * r.len() as f64
         };
@@ -807,18 +803,20 @@ pub fn evaluate(
 /// `batch` with its action mask replaced by [`crate::train::loss::turn_weights`]: the shards'
 /// shares and the loss's (mask mean + 0.01) denominator then both use the weighted mask.
 fn turn_weighted(batch: &Batch, alpha: f64) -> anyhow::Result<Batch> {
-    let read = |t: Tensor<1>, what: &str| {
-        t.to_data()
-            .try_into_vec_as::<f32>()
-            .map_err(|e| anyhow::anyhow!("reading the {what}: {e:?}"))
-    };
-    let mask = read(batch.action_mask.clone(), "action mask")?;
+    let mask = host_values(batch.action_mask.clone(), "action mask")?;
     let [b, l, _] = batch.action.dims();
-    let action = read(batch.action.clone().reshape([b * l * 4]), "action labels")?;
+    let action = host_values(batch.action.clone().reshape([b * l * 4]), "action labels")?;
     let w = crate::train::loss::turn_weights(&mask, &action, l, alpha);
     let mut out = batch.clone();
     out.action_mask = Tensor::from_data(TensorData::new(w, [b]), &batch.action_mask.device());
     Ok(out)
+}
+
+/// A batch tensor's values on the host, as f32.
+fn host_values(t: Tensor<1>, what: &str) -> anyhow::Result<Vec<f32>> {
+    t.to_data()
+        .try_into_vec_as::<f32>()
+        .map_err(|e| anyhow::anyhow!("reading the {what}: {e:?}"))
 }
 
 /// Samples whose action label counts (mask values are 0 or 1).
