@@ -1,6 +1,7 @@
 //! Encoder pretraining on views of the simulated world (`vista-sim pretrain-encoder`): it
-//! learns the column depths far below the label variance, and what it writes loads back as a
-//! Hugging Face encoder folder, bit for bit.
+//! learns the column depths far below the label variance, with a colour weight also the
+//! views' colour layout, and what it writes loads back as a Hugging Face encoder folder, bit
+//! for bit.
 
 use crate::common;
 
@@ -9,8 +10,8 @@ use vista::model::pretrained::{load_dinov3, WeightSource};
 use vista::sim::{Camera, Scenario, ScenarioKind, World, WorldParams};
 use vista::train::pretrain::{pretrain, save, PretrainConfig};
 
-#[test]
-fn pretraining_learns_depth_and_writes_a_loadable_encoder() {
+/// A route world and a building without a route.
+fn worlds() -> Vec<(World, Option<Vec<vista::sim::Pose>>)> {
     let sc = Scenario::new(ScenarioKind::SharpTurn, 1_000_003).unwrap();
     let building = World::generate(
         &WorldParams {
@@ -20,16 +21,22 @@ fn pretraining_learns_depth_and_writes_a_loadable_encoder() {
         1_000_004,
     )
     .unwrap();
-    let worlds = vec![
+    vec![
         (sc.world.clone(), Some(sc.recording.clone())),
         (building, None),
-    ];
-    let cam = Camera {
+    ]
+}
+
+fn camera() -> Camera {
+    Camera {
         width: 64,
         height: 48,
         hfov: std::f64::consts::FRAC_PI_2,
-    };
-    let cfg = PretrainConfig {
+    }
+}
+
+fn tiny_config(colour_weight: f64) -> PretrainConfig {
+    PretrainConfig {
         encoder: common::tiny_encoder_config(),
         image_size: [32, 32],
         crop_aspect: Some(4.0 / 3.0),
@@ -40,8 +47,14 @@ fn pretraining_learns_depth_and_writes_a_loadable_encoder() {
         lr: 2e-3,
         warmup_steps: 10,
         columns: 8,
+        colour_weight,
         seed: 3,
-    };
+    }
+}
+
+#[test]
+fn pretraining_learns_depth_and_writes_a_loadable_encoder() {
+    let (worlds, cam, cfg) = (worlds(), camera(), tiny_config(0.0));
     let device = Device::flex();
     let mut lines = Vec::new();
     let (encoder, report) = pretrain(&cfg, &worlds, &cam, &device, &mut |l| {
@@ -59,6 +72,7 @@ fn pretraining_learns_depth_and_writes_a_loadable_encoder() {
         report.val_label_variance
     );
     assert!(report.val_mse_end < report.val_mse_start);
+    assert_eq!(report.val_colour_mse_end, None);
 
     let dir = tempfile::tempdir().unwrap();
     save(&encoder, &report, dir.path()).unwrap();
@@ -81,4 +95,29 @@ fn pretraining_learns_depth_and_writes_a_loadable_encoder() {
         a.try_to_vec::<f32>().unwrap(),
         b.try_to_vec::<f32>().unwrap()
     );
+}
+
+#[test]
+fn colour_pretraining_also_learns_the_colour_layout() {
+    let (worlds, cam, cfg) = (worlds(), camera(), tiny_config(10.0));
+    let (_, report) = pretrain(&cfg, &worlds, &cam, &Device::flex(), &mut |_| {}).unwrap();
+    let (start, end, var) = (
+        report.val_colour_mse_start.unwrap(),
+        report.val_colour_mse_end.unwrap(),
+        report.val_colour_label_variance.unwrap(),
+    );
+    assert!(
+        end < 0.3 * var,
+        "held-out colour MSE {start} → {end}, label variance {var}"
+    );
+    assert!(report.val_mse_end < 0.6 * report.val_label_variance);
+}
+
+#[test]
+fn a_negative_colour_weight_is_rejected_by_name() {
+    let cfg = tiny_config(-1.0);
+    let err = pretrain(&cfg, &worlds(), &camera(), &Device::flex(), &mut |_| {})
+        .err()
+        .expect("a negative weight must fail");
+    assert!(err.to_string().contains("colour_weight"), "{err}");
 }

@@ -135,6 +135,10 @@ struct PretrainArgs {
     /// Depth labels per view.
     #[arg(long, default_value_t = 16)]
     columns: usize,
+    /// Weight of the colour-layout loss against the depth loss; 0 = depth alone (the committed
+    /// encoder's recipe). 10 balances the two (README "Closed-loop benchmark": not better).
+    #[arg(long, default_value_t = 0.0)]
+    colour_weight: f64,
     #[arg(long, default_value_t = 0)]
     seed: u64,
     #[arg(long, default_value = "flex")]
@@ -580,6 +584,7 @@ fn pretrain_encoder(a: PretrainArgs) -> Result<()> {
         lr: a.lr,
         warmup_steps: (a.steps / 20).max(1),
         columns: a.columns,
+        colour_weight: a.colour_weight,
         seed: a.seed,
     };
     let (_, cam) = vista::data::synth::preset_specs(preset);
@@ -587,8 +592,18 @@ fn pretrain_encoder(a: PretrainArgs) -> Result<()> {
     let device = a.backend.device().map_err(anyhow::Error::msg)?;
     let (encoder, report) = pretrain(&cfg, &worlds, &cam, &device, &mut |l| println!("{l}"))?;
     save(&encoder, &report, &a.out)?;
+    let colour = match (
+        report.val_colour_mse_start,
+        report.val_colour_mse_end,
+        report.val_colour_label_variance,
+    ) {
+        (Some(s), Some(e), Some(v)) => {
+            format!("; colour-layout MSE {s:.5} → {e:.5}, label variance {v:.5}")
+        }
+        _ => String::new(),
+    };
     println!(
-        "wrote {} ({:.0} s; held-out log-depth MSE {:.4} → {:.4}, label variance {:.4})",
+        "wrote {} ({:.0} s; held-out log-depth MSE {:.4} → {:.4}, label variance {:.4}{colour})",
         a.out.display(),
         report.seconds,
         report.val_mse_start,

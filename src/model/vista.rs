@@ -53,6 +53,12 @@ pub struct VistaConfig {
     /// Waypoints carry (cos, sin) of the heading besides (x, y).
     pub learn_angle: bool,
     pub decoder_rope_base: f64,
+    /// false: the decoder sees only the current observation's and the goal's image tokens, not
+    /// the k − 1 earlier frames' (the history tokens stay). Earlier frames show the robot's
+    /// own recent motion, which on recorded drives predicts the next motion (the copycat
+    /// shortcut of behaviour cloning from observation histories); this tests that. The sim
+    /// VISTA trained without them drove worse (README "Closed-loop benchmark").
+    pub context_images: bool,
 }
 
 impl Default for VistaConfig {
@@ -76,6 +82,7 @@ impl Default for VistaConfig {
             history_input: HistoryInput::Displacement,
             learn_angle: true,
             decoder_rope_base: 100.0,
+            context_images: true,
         }
     }
 }
@@ -263,6 +270,7 @@ impl VistaConfig {
             horizon: self.horizon,
             action_dim: self.action_dim(),
             step_length_history: self.history_input == HistoryInput::StepLength,
+            context_images: self.context_images,
         }
     }
 }
@@ -307,6 +315,8 @@ pub struct Vista {
     action_dim: usize,
     /// [`HistoryInput::StepLength`].
     step_length_history: bool,
+    /// [`VistaConfig::context_images`].
+    context_images: bool,
 }
 
 /// Encoded frames: `[N, T, d]` tokens on a `grid`, the unit the navigation cache stores.
@@ -472,7 +482,16 @@ impl Vista {
         let [b, f, t, d] = frames.dims();
         let device = frames.device();
         let temporal = self.decoder.temporal_embedding.weight.val(); // [k + 1, d]
-        let img = (frames + temporal.clone().reshape([1, f, 1, d])).reshape([b, f * t, d]);
+                                                                     // Without context images: the current observation and the goal, with their own rows
+                                                                     // of the temporal embedding.
+        let first = if self.context_images {
+            0
+        } else {
+            f.saturating_sub(2)
+        };
+        let (frames, f) = (frames.slice([0..b, first..f, 0..t, 0..d]), f - first);
+        let img_temporal = temporal.clone().slice([first..first + f, 0..d]);
+        let img = (frames + img_temporal.reshape([1, f, 1, d])).reshape([b, f * t, d]);
         let mut seq = vec![img];
         if let (Some(mlp), Some(hist)) = (&self.action_history, history) {
             let [_, nh, _] = hist.dims();
@@ -731,6 +750,70 @@ mod tests {
         assert_eq!(old.history_input, HistoryInput::Displacement);
         let text = serde_json::to_string(&cfg).unwrap();
         assert!(text.contains("\"history_input\":\"step_length\""), "{text}");
+    }
+
+    /// Without context images the earlier frames change nothing and the current frame does;
+    /// with them (the same weights), the earlier frames count too.
+    #[test]
+    fn without_context_images_only_the_current_frame_and_the_goal_count() {
+        use burn::tensor::TensorData;
+        let device = Device::flex();
+        let base = VistaConfig {
+            dropout: 0.0,
+            ..VistaConfig::tiny(32)
+        };
+        let full = base.init(&device);
+        let cfg = VistaConfig {
+            context_images: false,
+            ..base
+        };
+        let t = weights::collect(&full);
+        let current = weights::load(cfg.init(&device), &t, true, "same weights").unwrap();
+        let ramp = |seed: usize| {
+            Tensor::<5>::from_data(
+                TensorData::new(
+                    (0..5 * 3 * 32 * 32)
+                        .map(|i| (((i * 31 + seed * 7) % 101) as f32 / 50.0) - 1.0)
+                        .collect(),
+                    [1, 5, 3, 32, 32],
+                ),
+                &device,
+            )
+        };
+        let obs = ramp(0);
+        // Other earlier frames (0..4), the same current frame (4).
+        let other_past = Tensor::cat(
+            vec![
+                ramp(1).slice([0..1, 0..4, 0..3, 0..32, 0..32]),
+                obs.clone().slice([0..1, 4..5, 0..3, 0..32, 0..32]),
+            ],
+            1,
+        );
+        // The same earlier frames, another current frame.
+        let other_now = Tensor::cat(
+            vec![
+                obs.clone().slice([0..1, 0..4, 0..3, 0..32, 0..32]),
+                ramp(2).slice([0..1, 4..5, 0..3, 0..32, 0..32]),
+            ],
+            1,
+        );
+        let goal = ramp(3)
+            .slice([0..1, 0..1, 0..3, 0..32, 0..32])
+            .reshape([1, 3, 32, 32]);
+        let history = Tensor::<3>::from_floats([[[1.0, 0.1, 1.0, 0.0]; 4]], &device);
+        let out = |m: &Vista, o: &Tensor<5>| {
+            m.forward(o.clone(), goal.clone(), Some(history.clone()), 1.0)
+                .to_rows()
+                .unwrap()
+        };
+        assert_eq!(out(&current, &obs), out(&current, &other_past));
+        assert_ne!(out(&current, &obs), out(&current, &other_now));
+        assert_ne!(out(&full, &obs), out(&full, &other_past));
+        let old: VistaConfig = serde_json::from_str("{}").unwrap();
+        assert!(
+            old.context_images,
+            "old checkpoints read with context images"
+        );
     }
 
     /// The authors start the temporal embedding at zero (Burn's Embedding draws N(0, 1)).

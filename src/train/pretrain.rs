@@ -10,6 +10,13 @@
 //! privileged pretext task the deployed model never needs; only the encoder is kept, written
 //! in the Hugging Face layout that `vista-train --init-encoder` (or `model.init_encoder`)
 //! loads, exactly as it would load DINOv3.
+//!
+//! Depth alone teaches features that may ignore colour: the colour jitter that makes them
+//! robust also makes them blind to it. With `colour_weight > 0` a second linear head also
+//! regresses each view's mean colour over a grid of cells ([`COLOUR_GRID`]), of the view as
+//! augmented, so the tokens keep what a wall looks like where, as DINOv3's features do. It is
+//! off by default: the VISTA trained on such an encoder drove worse in closed loop (README
+//! "Closed-loop benchmark").
 
 use std::path::Path;
 use std::time::Instant;
@@ -50,23 +57,61 @@ pub struct PretrainConfig {
     pub warmup_steps: u64,
     /// Depth labels per view (evenly spaced image columns).
     pub columns: usize,
+    /// Weight of the colour-layout loss against the depth loss; 0 = depth alone.
+    #[serde(default)]
+    pub colour_weight: f64,
     pub seed: u64,
 }
 
-/// The encoder and its pretext head.
+/// Cells (rows, columns) of the colour layout: one RGB mean per cell.
+pub const COLOUR_GRID: (usize, usize) = (3, 12);
+const COLOUR_LABELS: usize = 3 * COLOUR_GRID.0 * COLOUR_GRID.1;
+
+/// The encoder and its pretext heads.
 #[derive(Module, Debug)]
 pub struct DepthProbe {
     pub encoder: Dinov3,
     pub head: Linear,
+    pub colour: Option<Linear>,
 }
 
 impl DepthProbe {
-    /// `[B, 3, H, W]` normalized pixels → `[B, columns]` log depths.
-    pub fn forward(&self, pixels: Tensor<4>) -> Tensor<2> {
+    /// `[B, 3, H, W]` normalized pixels → `[B, columns]` log depths, and with a colour head
+    /// the `[B, 3·rows·cols]` colour layout.
+    pub fn forward(&self, pixels: Tensor<4>) -> (Tensor<2>, Option<Tensor<2>>) {
         let p = self.encoder.forward(pixels).patch_tokens();
         let [b, n, c] = p.dims();
-        self.head.forward(p.reshape([b, n * c]))
+        let flat = p.reshape([b, n * c]);
+        let colour = self.colour.as_ref().map(|h| h.forward(flat.clone()));
+        (self.head.forward(flat), colour)
     }
+}
+
+/// The mean of each channel of `img` (`[3, h, w]`, channel-major) over each of
+/// [`COLOUR_GRID`]'s cells, channel by channel, cells row by row; cell edges at
+/// `floor(i·h/rows)` and `floor(j·w/cols)`.
+pub fn colour_layout(img: &[f32], h: usize, w: usize) -> Vec<f32> {
+    let (rows, cols) = COLOUR_GRID;
+    let mut out = Vec::with_capacity(COLOUR_LABELS);
+    for ch in img.chunks(h * w).take(3) {
+        for i in 0..rows {
+            let (y0, y1) = (
+                i * h / rows,
+                ((i + 1) * h / rows).max(i * h / rows + 1).min(h),
+            );
+            for j in 0..cols {
+                let (x0, x1) = (
+                    j * w / cols,
+                    ((j + 1) * w / cols).max(j * w / cols + 1).min(w),
+                );
+                let sum: f32 = (y0..y1)
+                    .flat_map(|y| ch[y * w + x0..y * w + x1].iter())
+                    .sum();
+                out.push(sum / ((y1 - y0) * (x1 - x0)) as f32);
+            }
+        }
+    }
+    out
 }
 
 /// Rendered views as the loader would give them (u8 of the [0, 1] frame) and their labels.
@@ -174,13 +219,15 @@ impl Pool {
         Ok(pool)
     }
 
-    /// Views `idx` as a normalized batch and its labels; `aug` (a seed) draws a horizontal flip
-    /// (which mirrors the labels) and a colour jitter per view, as training augments frames.
-    fn batch(&self, idx: &[usize], aug: Option<u64>, device: &Device) -> (Tensor<4>, Tensor<2>) {
+    /// Views `idx` as a normalized batch, its depth labels and its colour layouts (of the
+    /// augmented views); `aug` (a seed) draws a horizontal flip (which mirrors the depths) and a
+    /// colour jitter per view, as training augments frames.
+    fn batch(&self, idx: &[usize], aug: Option<u64>, device: &Device) -> Batch {
         let [h, w] = self.size;
         let n = 3 * h * w;
         let mut px = Vec::with_capacity(idx.len() * n);
         let mut labels = Vec::with_capacity(idx.len() * self.columns);
+        let mut colours = Vec::with_capacity(idx.len() * COLOUR_LABELS);
         for (k, &i) in idx.iter().enumerate() {
             let mut img: Vec<f32> = self.pixels[i * n..(i + 1) * n]
                 .iter()
@@ -201,16 +248,25 @@ impl Pool {
                 };
                 color_jitter(&mut img, &j);
             }
+            colours.extend(colour_layout(&img, h, w));
             normalize(&mut img);
             px.extend_from_slice(&img);
             labels.extend_from_slice(&d);
         }
         let b = idx.len();
-        (
-            Tensor::from_data(TensorData::new(px, [b, 3, h, w]), device),
-            Tensor::from_data(TensorData::new(labels, [b, self.columns]), device),
-        )
+        Batch {
+            pixels: Tensor::from_data(TensorData::new(px, [b, 3, h, w]), device),
+            depths: Tensor::from_data(TensorData::new(labels, [b, self.columns]), device),
+            colours: Tensor::from_data(TensorData::new(colours, [b, COLOUR_LABELS]), device),
+        }
     }
+}
+
+/// One batch of [`Pool::batch`].
+struct Batch {
+    pixels: Tensor<4>,
+    depths: Tensor<2>,
+    colours: Tensor<2>,
 }
 
 /// How pretraining went, written next to the weights as `pretrain.json`.
@@ -222,6 +278,10 @@ pub struct PretrainReport {
     pub val_mse_end: f64,
     /// The held-out labels' variance: the error of always predicting their mean.
     pub val_label_variance: f64,
+    /// The same three for the colour layout, when it is pretrained.
+    pub val_colour_mse_start: Option<f64>,
+    pub val_colour_mse_end: Option<f64>,
+    pub val_colour_label_variance: Option<f64>,
     pub seconds: f64,
     pub render_seconds: f64,
 }
@@ -230,15 +290,39 @@ fn mse(pred: Tensor<2>, y: Tensor<2>) -> Tensor<1> {
     (pred - y).square().mean()
 }
 
-fn val_mse(model: &DepthProbe, pool: &Pool, val: &[usize], batch: usize, dev: &Device) -> f64 {
+/// Held-out (depth, colour) MSE.
+fn val_mse(
+    model: &DepthProbe,
+    pool: &Pool,
+    val: &[usize],
+    batch: usize,
+    dev: &Device,
+) -> (f64, Option<f64>) {
     let inner = model.valid();
-    let mut sum = 0.0;
+    let (mut depth, mut colour) = (0.0, 0.0);
     for chunk in val.chunks(batch) {
-        let (x, y) = pool.batch(chunk, None, dev);
-        let l = mse(inner.forward(x), y).into_scalar::<f32>() as f64;
-        sum += l * chunk.len() as f64;
+        let b = pool.batch(chunk, None, dev);
+        let (d, c) = inner.forward(b.pixels);
+        depth += mse(d, b.depths).into_scalar::<f32>() as f64 * chunk.len() as f64;
+        if let Some(c) = c {
+            colour += mse(c, b.colours).into_scalar::<f32>() as f64 * chunk.len() as f64;
+        }
     }
-    sum / val.len().max(1) as f64
+    let n = val.len().max(1) as f64;
+    (depth / n, inner.colour.is_some().then_some(colour / n))
+}
+
+/// The mean over components of each component's variance in `rows` (`dims` values each).
+fn label_variance(rows: &[f32], dims: usize) -> f64 {
+    let n = (rows.len() / dims).max(1) as f64;
+    (0..dims)
+        .map(|c| {
+            let col = rows.iter().skip(c).step_by(dims).map(|&x| x as f64);
+            let mean = col.clone().sum::<f64>() / n;
+            col.map(|x| (x - mean).powi(2)).sum::<f64>() / n
+        })
+        .sum::<f64>()
+        / dims as f64
 }
 
 /// Pretrains a fresh encoder of `cfg.encoder` on `worlds`, calling `log` with
@@ -254,6 +338,11 @@ pub fn pretrain(
         cfg.val_images > 0 && cfg.val_images < cfg.images && cfg.batch > 0 && cfg.columns > 0,
         "pretrain: need 0 < val_images < images, a batch and at least one column"
     );
+    anyhow::ensure!(
+        cfg.colour_weight.is_finite() && cfg.colour_weight >= 0.0,
+        "pretrain: colour_weight = {} must be finite and ≥ 0",
+        cfg.colour_weight
+    );
     let start = Instant::now();
     let pool = Pool::render(worlds, cam, 90, cfg)?;
     let render_seconds = start.elapsed().as_secs_f64();
@@ -264,28 +353,43 @@ pub fn pretrain(
     ));
     let n_train = cfg.images - cfg.val_images;
     let val: Vec<usize> = (n_train..cfg.images).collect();
-    let mean = {
-        let c = cfg.columns;
-        let v = &pool.depths[n_train * c..];
-        v.iter().map(|&x| x as f64).sum::<f64>() / v.len() as f64
-    };
-    let variance = {
-        let v = &pool.depths[n_train * cfg.columns..];
-        v.iter().map(|&x| (x as f64 - mean).powi(2)).sum::<f64>() / v.len() as f64
-    };
+    // One variance over all columns' log depths (the depths are alike across columns).
+    let variance = label_variance(&pool.depths[n_train * cfg.columns..], 1);
+    let with_colour = cfg.colour_weight > 0.0;
+    let colour_variance = with_colour.then(|| {
+        let [h, w] = cfg.image_size;
+        let n = 3 * h * w;
+        let layouts: Vec<f32> = val
+            .iter()
+            .flat_map(|&i| {
+                let img: Vec<f32> = pool.pixels[i * n..(i + 1) * n]
+                    .iter()
+                    .map(|&v| v as f32 / 255.0)
+                    .collect();
+                colour_layout(&img, h, w)
+            })
+            .collect();
+        label_variance(&layouts, COLOUR_LABELS)
+    });
     device.seed(mix64(cfg.seed ^ 0x5e7));
     let ad = device.clone().autodiff();
     let [h, w] = cfg.image_size;
     let p = cfg.encoder.patch_size;
-    let tokens = (h / p) * (w / p);
+    let flat = (h / p) * (w / p) * cfg.encoder.hidden_size;
     let mut model = DepthProbe {
         encoder: cfg.encoder.init(&ad),
-        head: LinearConfig::new(tokens * cfg.encoder.hidden_size, cfg.columns).init(&ad),
+        head: LinearConfig::new(flat, cfg.columns).init(&ad),
+        colour: with_colour.then(|| LinearConfig::new(flat, COLOUR_LABELS).init(&ad)),
     };
-    let val_mse_start = val_mse(&model, &pool, &val, cfg.batch, device);
-    log(&format!(
-        "held-out log-depth MSE {val_mse_start:.4} (label variance {variance:.4})"
-    ));
+    let describe = |(d, c): (f64, Option<f64>)| {
+        let mut s = format!("held-out log-depth MSE {d:.4} (label variance {variance:.4})");
+        if let (Some(c), Some(v)) = (c, colour_variance) {
+            s += &format!(", colour-layout MSE {c:.5} (label variance {v:.5})");
+        }
+        s
+    };
+    let start_mse = val_mse(&model, &pool, &val, cfg.batch, device);
+    log(&describe(start_mse));
     let mut opt = AdamW::new(AdamWConfig::default());
     let sched = ScheduleConfig {
         warmup_epochs: 0.0,
@@ -293,42 +397,61 @@ pub fn pretrain(
         min_lr: cfg.lr * 0.01,
     };
     let mut rng = SplitMix64::derive(cfg.seed, &[0xba7c]);
-    let mut running = None::<f64>;
+    let mut running = None::<(f64, f64)>;
     let log_every = (cfg.steps / 20).max(1);
     for step in 0..cfg.steps {
         let idx: Vec<usize> = (0..cfg.batch)
             .map(|_| rng.below(n_train as u64) as usize)
             .collect();
-        let (x, y) = pool.batch(&idx, Some(rng.next_u64()), &ad);
-        let loss = mse(model.forward(x), y);
-        let l = loss.clone().into_scalar::<f32>() as f64;
-        anyhow::ensure!(l.is_finite(), "pretrain: loss became {l} at step {step}");
+        let b = pool.batch(&idx, Some(rng.next_u64()), &ad);
+        let (d, c) = model.forward(b.pixels);
+        let depth_loss = mse(d, b.depths);
+        let l = depth_loss.clone().into_scalar::<f32>() as f64;
+        let (loss, lc) = match c {
+            Some(c) => {
+                let colour_loss = mse(c, b.colours);
+                let lc = colour_loss.clone().into_scalar::<f32>() as f64;
+                (depth_loss + colour_loss.mul_scalar(cfg.colour_weight), lc)
+            }
+            None => (depth_loss, 0.0),
+        };
+        anyhow::ensure!(
+            l.is_finite() && lc.is_finite(),
+            "pretrain: loss became {l} (colour {lc}) at step {step}"
+        );
         let mut grads = grads_by_name(&model, &loss.backward());
         let norm = global_norm(&grads);
         clip_to_norm(&mut grads, norm, 1.0);
         let lr = lr_at(&sched, cfg.lr, step, cfg.warmup_steps, cfg.steps);
         model = opt.step(model, &grads, &move |_: &str| Some(lr));
-        running = Some(running.map_or(l, |r| 0.9 * r + 0.1 * l));
+        let r = running.map_or((l, lc), |(a, b)| (0.9 * a + 0.1 * l, 0.9 * b + 0.1 * lc));
+        running = Some(r);
         if (step + 1) % log_every == 0 || step + 1 == cfg.steps {
+            let colour = if with_colour {
+                format!(" colour MSE {:.5}", r.1)
+            } else {
+                String::new()
+            };
             log(&format!(
-                "step {}/{} log-depth MSE {:.4} lr {lr:.2e} {:.0} views/s",
+                "step {}/{} log-depth MSE {:.4}{colour} lr {lr:.2e} {:.0} views/s",
                 step + 1,
                 cfg.steps,
-                running.unwrap_or(l),
+                r.0,
                 ((step + 1) as usize * cfg.batch) as f64
                     / (start.elapsed().as_secs_f64() - render_seconds)
             ));
         }
     }
-    let val_mse_end = val_mse(&model, &pool, &val, cfg.batch, device);
-    log(&format!(
-        "held-out log-depth MSE {val_mse_end:.4} (label variance {variance:.4})"
-    ));
+    let end_mse = val_mse(&model, &pool, &val, cfg.batch, device);
+    log(&describe(end_mse));
     let report = PretrainReport {
         config: cfg.clone(),
-        val_mse_start,
-        val_mse_end,
+        val_mse_start: start_mse.0,
+        val_mse_end: end_mse.0,
         val_label_variance: variance,
+        val_colour_mse_start: start_mse.1,
+        val_colour_mse_end: end_mse.1,
+        val_colour_label_variance: colour_variance,
         seconds: start.elapsed().as_secs_f64(),
         render_seconds,
     };
@@ -346,4 +469,30 @@ pub fn save(encoder: &Dinov3, report: &PretrainReport, dir: &Path) -> anyhow::Re
     )
     .with_context(|| format!("writing {}", dir.join("pretrain.json").display()))?;
     Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn the_colour_layout_is_each_channels_mean_over_each_cell() {
+        // 6 × 24 pixels: each of the 3 × 12 cells is 2 × 2 pixels.
+        let (h, w) = (6, 24);
+        let img: Vec<f32> = (0..3 * h * w).map(|i| i as f32).collect();
+        let layout = colour_layout(&img, h, w);
+        assert_eq!(layout.len(), COLOUR_LABELS);
+        // Channel 0, cell (0, 0): pixels (0, 0), (0, 1), (1, 0), (1, 1) = 0, 1, 24, 25.
+        assert_eq!(layout[0], 12.5);
+        // Channel 0, cell (2, 11): rows 4–5, columns 22–23: 118, 119, 142, 143.
+        assert_eq!(layout[35], 130.5);
+        // Channel 2, cell (1, 3): offset 288, rows 2–3, columns 6–7: 342, 343, 366, 367.
+        assert_eq!(layout[72 + 12 + 3], 354.5);
+    }
+
+    #[test]
+    fn a_view_smaller_than_the_grid_still_has_one_pixel_per_cell() {
+        let img = vec![0.5; 3 * 2 * 5];
+        assert_eq!(colour_layout(&img, 2, 5), vec![0.5; COLOUR_LABELS]);
+    }
 }

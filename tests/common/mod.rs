@@ -114,5 +114,6 @@ pub fn tiny_vista_config(use_action_history: bool) -> vista::model::vista::Vista
         history_input: vista::model::vista::HistoryInput::Displacement,
         learn_angle: true,
         decoder_rope_base: 100.0,
+        context_images: true,
     }
 }
