@@ -116,8 +116,8 @@ fn colour_pretraining_also_learns_the_colour_layout() {
 #[test]
 fn a_negative_colour_weight_is_rejected_by_name() {
     let cfg = tiny_config(-1.0);
-    let err = pretrain(&cfg, &worlds(), &camera(), &Device::flex(), &mut |_| {})
-        .err()
-        .expect("a negative weight must fail");
+    let Err(err) = pretrain(&cfg, &worlds(), &camera(), &Device::flex(), &mut |_| {}) else {
+        panic!("a negative weight must fail");
+    };
     assert!(err.to_string().contains("colour_weight"), "{err}");
 }
