@@ -622,53 +622,6 @@ pub fn drive_recovery(
         .context("drive: no collision-free recovery drive in 12 attempts"))
 }
 
-/// A branch drive: from the recorded pose `route[k]`, at rest, to a free point `dist` metres
-/// away (straight-line, uniform in the range) and within ±90° of the start heading, by the
-/// planner's path and the route drive's pursuit. Drives from one start to different points
-/// share their first frames and differ only by where they go, so only the goal tells the
-/// actions apart: a recorded route, which passes each place once on one way, never shows
-/// that. Tries 16 points; errors if none is reachable and clear.
-pub fn drive_branch(
-    planner: &Planner,
-    params: &DriveParams,
-    start: Pose,
-    dist: (f64, f64),
-    rng: &mut SplitMix64,
-) -> anyhow::Result<Vec<Pose>> {
-    let free = planner.free_cells();
-    anyhow::ensure!(!free.is_empty(), "drive: no free cell to branch to");
-    let mut last_err = None;
-    for _ in 0..16 {
-        let want = rng.uniform(dist.0, dist.1);
-        let bearing = start.yaw + rng.uniform(-1.0, 1.0) * std::f64::consts::FRAC_PI_2;
-        let (tx, ty) = (
-            start.x + want * bearing.cos(),
-            start.y + want * bearing.sin(),
-        );
-        // The free cell nearest the drawn point, if it is not far from it.
-        let Some(&c) = free.iter().min_by(|&&a, &&b| {
-            let d = |c: usize| {
-                let (x, y) = planner.centre(c);
-                (x - tx).powi(2) + (y - ty).powi(2)
-            };
-            d(a).total_cmp(&d(b))
-        }) else {
-            continue;
-        };
-        let (x, y) = planner.centre(c);
-        if ((x - tx).powi(2) + (y - ty).powi(2)).sqrt() > 0.5 * want {
-            continue;
-        }
-        match drive_route(planner, params, start, &[(x, y)], rng) {
-            Ok(p) => return Ok(p),
-            Err(e) => last_err = Some(e),
-        }
-    }
-    Err(last_err
-        .unwrap_or_else(|| anyhow::anyhow!("no free point in range"))
-        .context("drive: no branch drive in 16 attempts"))
-}
-
 /// Mean distance between consecutive recorded positions (metres per frame).
 pub fn mean_step(poses: &[Pose]) -> f64 {
     if poses.len() < 2 {
@@ -722,39 +675,6 @@ mod tests {
         }
         let m = mean_step(&a);
         assert!(m > 0.05 && m < 0.2, "mean step {m}");
-    }
-
-    #[test]
-    fn branch_drives_from_one_start_go_to_different_points() {
-        use crate::sim::{Scenario, ScenarioKind};
-        let sc = Scenario::new(ScenarioKind::Rooms, 3).unwrap();
-        let planner = Planner::new(&sc.world, sc.drive.radius + sc.drive.margin).unwrap();
-        let start = sc.recording[sc.recording.len() / 3];
-        let mut ends = Vec::new();
-        for seed in 0..4 {
-            let mut rng = SplitMix64::new(seed);
-            let d = drive_branch(&planner, &sc.drive, start, (2.0, 5.0), &mut rng).unwrap();
-            assert_eq!(
-                d[0], start,
-                "seed {seed}: a branch starts at the given pose"
-            );
-            for q in &d {
-                assert!(sc.world.clearance(q.x, q.y, 1.0) >= sc.drive.radius);
-            }
-            let end = *d.last().unwrap();
-            let dist = ((end.x - start.x).powi(2) + (end.y - start.y).powi(2)).sqrt();
-            assert!(
-                (0.9..=7.5).contains(&dist),
-                "seed {seed}: ends {dist:.2} m from the start"
-            );
-            ends.push((end.x, end.y));
-        }
-        // Not all to one point.
-        let spread = ends
-            .iter()
-            .map(|a| ((a.0 - ends[0].0).powi(2) + (a.1 - ends[0].1).powi(2)).sqrt())
-            .fold(0.0, f64::max);
-        assert!(spread > 1.0, "ends {ends:?}");
     }
 
     #[test]

@@ -124,17 +124,6 @@ pub struct DatasetSpec {
     /// ([`drive::drive_recovery`]) of up to `frames` frames from a start up to `max_offset` m
     /// off the route and `max_turn` rad off its heading.
     pub recovery: Option<Recovery>,
-    /// Route datasets only: every trajectory is a branch drive ([`drive::drive_branch`]) from
-    /// a recorded pose of world `t % worlds` to a point `dist` m away; `per_start` consecutive
-    /// branches of a world share their start.
-    pub branch: Option<Branch>,
-}
-
-/// See [`DatasetSpec::branch`].
-#[derive(Debug, Clone, Copy, PartialEq)]
-pub struct Branch {
-    pub per_start: usize,
-    pub dist: (f64, f64),
 }
 
 /// See [`DatasetSpec::recovery`].
@@ -257,7 +246,6 @@ pub fn preset_specs(preset: Preset) -> (Vec<DatasetSpec>, Camera) {
             min_rate_hz: 2.0,
             start_wait_s: (0.0, 0.0),
             recovery: None,
-            branch: None,
         },
         DatasetSpec {
             name: "synth_mid".into(),
@@ -268,7 +256,6 @@ pub fn preset_specs(preset: Preset) -> (Vec<DatasetSpec>, Camera) {
             min_rate_hz: 2.0,
             start_wait_s: (0.0, 0.0),
             recovery: None,
-            branch: None,
         },
         DatasetSpec {
             name: "synth_fast".into(),
@@ -279,7 +266,6 @@ pub fn preset_specs(preset: Preset) -> (Vec<DatasetSpec>, Camera) {
             min_rate_hz: 2.0,
             start_wait_s: (0.0, 0.0),
             recovery: None,
-            branch: None,
         },
     ];
     (specs, cam)
@@ -328,7 +314,6 @@ fn sim_specs() -> (Vec<DatasetSpec>, Camera) {
         // contexts lie wholly in the wait and others straddle the drive-off.
         start_wait_s: (1.0, 4.0),
         recovery: None,
-        branch: None,
     };
     // Per route world: the recording, then two recovery drives of up to 30 s (8 Hz) or 60 s
     // (4 Hz) from up to 1 m and 0.9 rad off the route (shrunk near walls). Up to 0.35 m and
@@ -357,14 +342,6 @@ fn sim_specs() -> (Vec<DatasetSpec>, Camera) {
             240,
         ),
         spec("sim_wander", Worlds::Generated(25), wander, 50),
-        // Three branch drives from each of two recorded poses per world, 2–5 m to points ahead.
-        DatasetSpec {
-            branch: Some(Branch {
-                per_start: 3,
-                dist: (2.0, 5.0),
-            }),
-            ..spec("sim_branch", Worlds::Routes(50), route(0.3, 8.0), 300)
-        },
     ];
     (specs, Camera::demo())
 }
@@ -419,44 +396,19 @@ impl Place {
                 Planner::new(world, spec.drive.radius + spec.drive.margin)
                     .with_context(|| format!("dataset {}", spec.name))?,
             )),
-            // Branch drives plan their own paths through the scenario's world.
-            Self::Route(sc) if spec.branch.is_some() => Ok(Some(
-                Planner::new(&sc.world, spec.drive.radius + spec.drive.margin)
-                    .with_context(|| format!("dataset {}", spec.name))?,
-            )),
             Self::Route(_) => Ok(None),
         }
     }
 
     /// A random tour, or the scenario's recorded route (at most `drive.frames` poses).
-    /// `start_rng`: what a branch drive draws its start from (shared by the branches of one
-    /// start).
     fn drive(
         &self,
         planner: Option<&Planner>,
         spec: &DatasetSpec,
         recovery: bool,
-        start_rng: &mut SplitMix64,
         rng: &mut SplitMix64,
     ) -> anyhow::Result<Vec<Pose>> {
         match (self, planner) {
-            (Self::Route(sc), Some(p)) if spec.branch.is_some() => {
-                let b = spec.branch.unwrap_or(Branch {
-                    per_start: 1,
-                    dist: (2.0, 5.0),
-                });
-                let (lo, hi) = spec.start_wait_s;
-                let wait = if hi > 0.0 { rng.uniform(lo, hi) } else { 0.0 };
-                let n = (wait * spec.drive.rate_hz).round() as usize;
-                // Leave some of the route ahead of the start.
-                let r = &sc.recording;
-                let start = r[start_rng.below((r.len() * 3 / 4).max(1) as u64) as usize];
-                let drive = drive::drive_branch(p, &spec.drive, start, b.dist, rng)?;
-                let mut poses = vec![drive[0]; n];
-                poses.extend_from_slice(&drive);
-                poses.truncate(spec.drive.frames.max(2));
-                Ok(poses)
-            }
             (Self::Route(sc), _) => {
                 let (lo, hi) = spec.start_wait_s;
                 let wait = if hi > 0.0 { rng.uniform(lo, hi) } else { 0.0 };
@@ -651,22 +603,8 @@ pub fn run(args: &SynthArgs) -> anyhow::Result<SynthReport> {
             let place = &worlds[d][w];
             let mut rng = SplitMix64::derive(spec.world_seed(args.seed), &[t as u64]);
             let recovery = t >= spec.world_count();
-            // The branches of one start: the same start stream for `per_start` of a world's
-            // trajectories in turn.
-            let per_start = spec.branch.map_or(1, |b| b.per_start.max(1));
-            let group = (t / spec.world_count()) / per_start;
-            let mut start_rng = SplitMix64::derive(
-                spec.world_seed(args.seed),
-                &[0xb2a_4c4, w as u64, group as u64],
-            );
             let poses = place
-                .drive(
-                    planners[d][w].as_ref(),
-                    spec,
-                    recovery,
-                    &mut start_rng,
-                    &mut rng,
-                )
+                .drive(planners[d][w].as_ref(), spec, recovery, &mut rng)
                 .with_context(|| format!("{}/{name}", spec.name))?;
             let dir = args.out.join(&spec.name).join(&name);
             write::write_trajectory(&dir, &poses, args.jpeg_quality, |p| {
