@@ -121,6 +121,8 @@ pub struct Pool {
     len: usize,
     size: [usize; 2],
     columns: usize,
+    /// Whether batches carry colour layouts (`colour_weight > 0`).
+    colour: bool,
 }
 
 /// Nearest and farthest depth labelled (m): closer walls fill the view, farther ones are fog.
@@ -211,6 +213,7 @@ impl Pool {
             len: views.len(),
             size: cfg.image_size,
             columns: cfg.columns,
+            colour: cfg.colour_weight > 0.0,
         };
         for (px, d) in views {
             pool.pixels.extend_from_slice(&px);
@@ -219,20 +222,30 @@ impl Pool {
         Ok(pool)
     }
 
-    /// Views `idx` as a normalized batch, its depth labels and its colour layouts (of the
-    /// augmented views); `aug` (a seed) draws a horizontal flip (which mirrors the depths) and a
+    /// View `i` as a [0, 1] frame `[3, H, W]`.
+    fn view(&self, i: usize) -> Vec<f32> {
+        let n = 3 * self.size[0] * self.size[1];
+        self.pixels[i * n..(i + 1) * n]
+            .iter()
+            .map(|&v| v as f32 / 255.0)
+            .collect()
+    }
+
+    /// Views `idx` as a normalized batch, its depth labels and, when the pool has them, its
+    /// colour layouts (of the augmented views); `aug` (a seed) draws a horizontal flip (which mirrors the depths) and a
     /// colour jitter per view, as training augments frames.
     fn batch(&self, idx: &[usize], aug: Option<u64>, device: &Device) -> Batch {
         let [h, w] = self.size;
         let n = 3 * h * w;
         let mut px = Vec::with_capacity(idx.len() * n);
         let mut labels = Vec::with_capacity(idx.len() * self.columns);
-        let mut colours = Vec::with_capacity(idx.len() * COLOUR_LABELS);
+        let mut colours = Vec::with_capacity(if self.colour {
+            idx.len() * COLOUR_LABELS
+        } else {
+            0
+        });
         for (k, &i) in idx.iter().enumerate() {
-            let mut img: Vec<f32> = self.pixels[i * n..(i + 1) * n]
-                .iter()
-                .map(|&v| v as f32 / 255.0)
-                .collect();
+            let mut img = self.view(i);
             let mut d = self.depths[i * self.columns..(i + 1) * self.columns].to_vec();
             if let Some(seed) = aug {
                 let mut r = SplitMix64::derive(seed, &[k as u64]);
@@ -248,7 +261,9 @@ impl Pool {
                 };
                 color_jitter(&mut img, &j);
             }
-            colours.extend(colour_layout(&img, h, w));
+            if self.colour {
+                colours.extend(colour_layout(&img, h, w));
+            }
             normalize(&mut img);
             px.extend_from_slice(&img);
             labels.extend_from_slice(&d);
@@ -257,7 +272,9 @@ impl Pool {
         Batch {
             pixels: Tensor::from_data(TensorData::new(px, [b, 3, h, w]), device),
             depths: Tensor::from_data(TensorData::new(labels, [b, self.columns]), device),
-            colours: Tensor::from_data(TensorData::new(colours, [b, COLOUR_LABELS]), device),
+            colours: self
+                .colour
+                .then(|| Tensor::from_data(TensorData::new(colours, [b, COLOUR_LABELS]), device)),
         }
     }
 }
@@ -266,7 +283,7 @@ impl Pool {
 struct Batch {
     pixels: Tensor<4>,
     depths: Tensor<2>,
-    colours: Tensor<2>,
+    colours: Option<Tensor<2>>,
 }
 
 /// How pretraining went, written next to the weights as `pretrain.json`.
@@ -304,8 +321,8 @@ fn val_mse(
         let b = pool.batch(chunk, None, dev);
         let (d, c) = inner.forward(b.pixels);
         depth += mse(d, b.depths).into_scalar::<f32>() as f64 * chunk.len() as f64;
-        if let Some(c) = c {
-            colour += mse(c, b.colours).into_scalar::<f32>() as f64 * chunk.len() as f64;
+        if let (Some(c), Some(y)) = (c, b.colours) {
+            colour += mse(c, y).into_scalar::<f32>() as f64 * chunk.len() as f64;
         }
     }
     let n = val.len().max(1) as f64;
@@ -355,19 +372,12 @@ pub fn pretrain(
     let val: Vec<usize> = (n_train..cfg.images).collect();
     // One variance over all columns' log depths (the depths are alike across columns).
     let variance = label_variance(&pool.depths[n_train * cfg.columns..], 1);
-    let with_colour = cfg.colour_weight > 0.0;
+    let with_colour = pool.colour;
     let colour_variance = with_colour.then(|| {
         let [h, w] = cfg.image_size;
-        let n = 3 * h * w;
         let layouts: Vec<f32> = val
             .iter()
-            .flat_map(|&i| {
-                let img: Vec<f32> = pool.pixels[i * n..(i + 1) * n]
-                    .iter()
-                    .map(|&v| v as f32 / 255.0)
-                    .collect();
-                colour_layout(&img, h, w)
-            })
+            .flat_map(|&i| colour_layout(&pool.view(i), h, w))
             .collect();
         label_variance(&layouts, COLOUR_LABELS)
     });
@@ -407,13 +417,13 @@ pub fn pretrain(
         let (d, c) = model.forward(b.pixels);
         let depth_loss = mse(d, b.depths);
         let l = depth_loss.clone().into_scalar::<f32>() as f64;
-        let (loss, lc) = match c {
-            Some(c) => {
-                let colour_loss = mse(c, b.colours);
+        let (loss, lc) = match (c, b.colours) {
+            (Some(c), Some(y)) => {
+                let colour_loss = mse(c, y);
                 let lc = colour_loss.clone().into_scalar::<f32>() as f64;
                 (depth_loss + colour_loss.mul_scalar(cfg.colour_weight), lc)
             }
-            None => (depth_loss, 0.0),
+            _ => (depth_loss, 0.0),
         };
         anyhow::ensure!(
             l.is_finite() && lc.is_finite(),
