@@ -481,9 +481,9 @@ impl Vista {
     ) -> VistaOutput {
         let [b, f, t, d] = frames.dims();
         let device = frames.device();
-        let temporal = self.decoder.temporal_embedding.weight.val(); // [k + 1, d]
-                                                                     // Without context images: the current observation and the goal, with their own rows
-                                                                     // of the temporal embedding.
+        // [k + 1, d]. Without context images: the current observation and the goal, with
+        // their own rows.
+        let temporal = self.decoder.temporal_embedding.weight.val();
         let first = if self.context_images {
             0
         } else {
