@@ -65,6 +65,7 @@ fn main() {
                 action: Tensor::random([2, l, 4], Distribution::Normal(0.0, 1.0), &ad),
                 distance: Tensor::random([2], Distribution::Uniform(0.0, 10.0), &ad),
                 action_mask: Tensor::ones([2], &ad),
+                goal_position: Tensor::random([2, 2], Distribution::Normal(0.0, 5.0), &ad),
                 datasets: vec!["bench".into(); 2],
                 keys: vec![],
                 positions: vec![0, 1],

@@ -173,6 +173,7 @@ fn diagnostics(label: &str, trainer: &Trainer, batches: &[Batch]) {
             action: b.action.clone(),
             distance: b.distance.clone(),
             mask: b.action_mask.clone(),
+            goal_position: None,
         };
         let l = vista_loss(&out, &labels, &cfg.loss);
         let w = cfg.loss.mu * (1.0 - cfg.loss.lambda);

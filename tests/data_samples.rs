@@ -633,3 +633,64 @@ fn start_padding_offers_the_trajectory_start_with_zero_history() {
     );
     assert!((s.distance - 3.0).abs() < TOL);
 }
+
+#[test]
+fn backward_goals_lie_behind_with_their_true_distance_and_no_action() {
+    // One 120-frame trajectory along +x, 0.05 m per frame at 4 Hz (spacings 1 … 2): φ = 0.05·s
+    // m, so a goal g steps behind sits at (−g, 0) in units of φ, at distance g.
+    let traj = || vec![along_x("t0", steps(120, 0.05))];
+    let plain = SampleIndex::new(
+        SampleConfig::default(),
+        vec![("d".into(), dataset(4.0, 0), traj())],
+    )
+    .unwrap();
+    let cfg = SampleConfig {
+        backward_goal_prob: 0.5,
+        ..SampleConfig::default()
+    };
+    let idx = SampleIndex::new(cfg, vec![("d".into(), dataset(4.0, 0), traj())]).unwrap();
+    let (mut backward, mut total) = (0usize, 0usize);
+    for epoch in 0..10 {
+        for i in 0..idx.len() {
+            let (k, p) = (idx.draw(7, epoch, i), plain.draw(7, epoch, i));
+            // Drawn last: t and s are those of a config without backward goals.
+            assert_eq!((k.traj, k.time, k.spacing), (p.traj, p.time, p.spacing));
+            total += 1;
+            let s = idx.get(&k).unwrap();
+            if !k.backward {
+                assert_eq!(s, plain.get(&p).unwrap());
+                continue;
+            }
+            backward += 1;
+            let g = k.goal_offset;
+            assert!((1..=20).contains(&g) && g * k.spacing <= k.time, "{k:?}");
+            assert_eq!(s.goal_frame, k.time - g * k.spacing);
+            assert_eq!(
+                s.goal_image,
+                PathBuf::from(format!("t0/{}.jpg", s.goal_frame))
+            );
+            assert!(
+                (s.goal_position[0] + g as f32).abs() < 1e-4,
+                "{:?}",
+                s.goal_position
+            );
+            assert!(s.goal_position[1].abs() < 1e-4 && (s.distance - g as f32).abs() < 1e-4);
+            assert!(!s.action_mask);
+            let own = plain.get(&p).unwrap();
+            assert_eq!(
+                (&s.waypoints, &s.history, &s.obs_images),
+                (&own.waypoints, &own.history, &own.obs_images)
+            );
+        }
+    }
+    let (expect, sd) = (total as f64 * 0.5, (total as f64 * 0.25).sqrt());
+    assert!(
+        (backward as f64 - expect).abs() < 5.0 * sd,
+        "{backward} backward goals in {total} draws"
+    );
+    let bad = SampleConfig {
+        backward_goal_prob: 1.5,
+        ..SampleConfig::default()
+    };
+    assert!(bad.validate().unwrap_err().contains("backward_goal_prob"));
+}

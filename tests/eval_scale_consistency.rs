@@ -120,6 +120,7 @@ fn a_consistent_predictor_has_zero_error_and_zero_loss() {
                 spacing: 3,
                 goal_offset: 1,
                 negative: None,
+                backward: false,
             })
             .unwrap();
         sample

@@ -74,3 +74,28 @@ fn a_negative_or_nan_turn_weight_is_rejected_by_name() {
     std::fs::write(&p, "[loss]\nturn_weight = 3.0\n").unwrap();
     assert_eq!(TrainConfig::from_file(&p).unwrap().loss.turn_weight, 3.0);
 }
+
+#[test]
+fn a_goal_weight_needs_the_goal_head_and_is_rejected_by_name_when_bad() {
+    let dir = tempfile::tempdir().unwrap();
+    for (text, want) in [
+        (
+            "[model]\ngoal_head = true\n[loss]\ngoal_weight = -1.0\n",
+            "loss.goal_weight",
+        ),
+        (
+            "[model]\ngoal_head = true\n[loss]\ngoal_weight = nan\n",
+            "loss.goal_weight",
+        ),
+        ("[loss]\ngoal_weight = 1.0\n", "model.goal_head"),
+    ] {
+        let p = dir.path().join("bad.toml");
+        std::fs::write(&p, text).unwrap();
+        let err = format!("{:#}", TrainConfig::from_file(&p).unwrap_err());
+        assert!(err.contains(want) && err.contains("bad.toml"), "{err}");
+    }
+    let p = dir.path().join("ok.toml");
+    std::fs::write(&p, "[model]\ngoal_head = true\n[loss]\ngoal_weight = 2.0\n").unwrap();
+    let c = TrainConfig::from_file(&p).unwrap();
+    assert!(c.model.goal_head && c.loss.goal_weight == 2.0);
+}

@@ -176,6 +176,7 @@ fn eval_by_epoch(
             distance_loss: 0.0,
             cos_sim: None,
             action_samples: 0,
+            goal_loss: None,
         }])
     }
 }
@@ -461,4 +462,43 @@ fn a_turn_weighted_step_weighs_the_mask_and_splits_over_threads() {
     );
     assert!((a - p).abs() > 1e-3 * p.abs(), "weighted {a}, plain {p}");
     common::assert_same_step("2 threads, weighted", &run(2, 3.0, &batch), &weighted);
+}
+
+/// `loss.goal_weight`: the total gains β × the goal-bearing loss, only then does the goal head
+/// get a gradient, and split over threads the step is still the one-thread step.
+#[test]
+fn a_goal_weighted_step_adds_the_bearing_loss_and_trains_the_goal_head() {
+    let _rng = BURN_RNG.lock().unwrap_or_else(|e| e.into_inner());
+    let dir = tempfile::tempdir().unwrap();
+    let (device, batch, mut cfg) = one_step_setup(dir.path());
+    cfg.model.goal_head = true;
+    let run = |threads, beta| {
+        let mut c = cfg.clone();
+        c.train.threads = threads;
+        c.loss.goal_weight = beta;
+        fresh(&c, &device).micro_step(&batch, 0).unwrap()
+    };
+    let host = |t: &Tensor<1>| t.to_data().try_into_vec_as::<f32>().unwrap()[0];
+    let (plain, weighted) = (run(1, 0.0), run(1, 2.0));
+    let goal = host(&weighted.0.goal);
+    assert!(goal > 1e-3, "goal-bearing loss {goal}");
+    assert_eq!(
+        host(&plain.0.goal),
+        goal,
+        "the same model predicts the same bearings"
+    );
+    let (t, p) = (host(&weighted.0.total), host(&plain.0.total));
+    assert!(
+        (t - (p + 2.0 * goal)).abs() < 1e-5 * t.abs(),
+        "{t} vs {p} + 2·{goal}"
+    );
+    let largest = |g: &vista::train::optim::GradMap, prefix: &str| {
+        g.iter()
+            .filter(|(k, _)| k.starts_with(prefix))
+            .flat_map(|(_, v)| v.to_data().try_into_vec_as::<f32>().unwrap())
+            .fold(0.0f32, |m, v| m.max(v.abs()))
+    };
+    assert!(largest(&weighted.1, "goal_head.") > 0.0);
+    assert_eq!(largest(&plain.1, "goal_head."), 0.0);
+    common::assert_same_step("2 threads, goal-weighted", &run(2, 2.0), &weighted);
 }

@@ -25,6 +25,7 @@ fn labels(io: &std::collections::BTreeMap<String, HostTensor>, device: &Device) 
         action: io["action_label"].to_tensor(device),
         distance: io["dist_label"].to_tensor(device),
         mask: io["action_mask"].to_tensor(device),
+        goal_position: None,
     }
 }
 

@@ -36,6 +36,7 @@ fn run(
         action: io["action_label"].to_tensor(&ad),
         distance: io["dist_label"].to_tensor(&ad),
         mask: io["action_mask"].to_tensor(&ad),
+        goal_position: None,
     };
     let loss = vista_loss(&out, &labels, &LossConfig::default());
     let (act, dist) = (

@@ -147,6 +147,13 @@ pub struct SampleConfig {
     /// random frame of another trajectory of the same dataset, labelled with distance
     /// `max_goal` and no action. 0 (the default) keeps every goal on the sample's own path.
     pub negative_prob: f64,
+    /// The chance that a sample's goal lies g steps *behind* the current frame (t − g·s, in
+    /// the same forward run), labelled with its true distance and position and no action.
+    /// Deployment asks the distance head about map nodes behind the robot too (the window
+    /// `closest ± radius`), which forward goals never show it; and whether a goal image is
+    /// ahead or behind cannot be read off the current image, so the goal must be compared with
+    /// it. 0 (the default) keeps the authors' forward goals.
+    pub backward_goal_prob: f64,
     /// Also offer current frames in a trajectory's first (k−1)·s_max frames, their context
     /// padded with the first frame and pose: zero history steps and repeated images, which is
     /// what a robot starting from rest sees in deployment (the navigator holds it still for k
@@ -169,6 +176,7 @@ impl Default for SampleConfig {
             cut_backwards: true,
             bad_trajectory: BadTrajectoryPolicy::Skip,
             negative_prob: 0.0,
+            backward_goal_prob: 0.0,
             start_padding: false,
         }
     }
@@ -346,6 +354,12 @@ impl SampleConfig {
             return Err(format!(
                 "negative_prob = {} must be in [0, 1)",
                 self.negative_prob
+            ));
+        }
+        if !(0.0..1.0).contains(&self.backward_goal_prob) {
+            return Err(format!(
+                "backward_goal_prob = {} must be in [0, 1)",
+                self.backward_goal_prob
             ));
         }
         if !(self.min_mean_step.is_finite() && self.min_mean_step >= 0.0) {

@@ -129,6 +129,8 @@ pub struct Batch {
     pub distance: Tensor<1>,
     /// `[B]`: 1.0 where the action loss counts.
     pub action_mask: Tensor<1>,
+    /// `[B, 2]`: the goal's position in the current frame, /φ.
+    pub goal_position: Tensor<2>,
     pub datasets: Vec<String>,
     /// The sample keys (index trajectory, t, s, g) and their positions in the epoch.
     pub keys: Vec<SampleKey>,
@@ -164,6 +166,7 @@ impl Batch {
             action: rows_of(&self.action, &r),
             distance: rows_of(&self.distance, &r),
             action_mask: rows_of(&self.action_mask, &r),
+            goal_position: rows_of(&self.goal_position, &r),
             datasets: self.datasets[r.clone()].to_vec(),
             keys: self
                 .keys
@@ -769,7 +772,9 @@ impl Inner {
         let mut action: Vec<f32> = Vec::with_capacity(b * l * 4);
         let mut distance = Vec::with_capacity(b);
         let mut mask = Vec::with_capacity(b);
+        let mut goal_position = Vec::with_capacity(b * 2);
         for (_, r) in &kept {
+            goal_position.extend(r.sample.goal_position);
             history.extend(r.sample.history.iter().flatten());
             action.extend(r.sample.waypoints.iter().flatten());
             distance.push(r.sample.distance);
@@ -783,6 +788,7 @@ impl Inner {
             action: Tensor::from_data(TensorData::new(action, [b, l, 4]), dev),
             distance: Tensor::from_data(TensorData::new(distance, [b]), dev),
             action_mask: Tensor::from_data(TensorData::new(mask, [b]), dev),
+            goal_position: Tensor::from_data(TensorData::new(goal_position, [b, 2]), dev),
             datasets: kept.iter().map(|(_, r)| r.sample.dataset.clone()).collect(),
             keys: kept.iter().map(|(_, r)| r.key).collect(),
             positions: kept.iter().map(|(p, _)| *p).collect(),

@@ -242,6 +242,8 @@ pub struct SampleKey {
     pub spacing: usize,
     pub goal_offset: usize,
     pub negative: Option<(usize, usize)>,
+    /// The goal lies `goal_offset` steps behind t ([`SampleConfig::backward_goal_prob`]).
+    pub backward: bool,
 }
 
 #[derive(Debug, Clone, PartialEq, thiserror::Error)]
@@ -472,13 +474,35 @@ impl SampleIndex {
         let negative = (self.cfg.negative_prob > 0.0 && rng.next_f64() < self.cfg.negative_prob)
             .then(|| self.draw_negative(traj, &mut rng))
             .flatten();
-        SampleKey {
+        // Drawn last, for the same reason; only where a goal behind t fits in t's run.
+        let mut key = SampleKey {
             traj,
             time,
             spacing,
             goal_offset,
             negative,
+            backward: false,
+        };
+        if self.cfg.backward_goal_prob > 0.0
+            && negative.is_none()
+            && rng.next_f64() < self.cfg.backward_goal_prob
+        {
+            let back = self.back_goal_limit(traj, time, spacing);
+            if back >= self.cfg.min_goal {
+                let lo = self.cfg.min_goal;
+                key.goal_offset = lo + rng.below((back - lo + 1) as u64) as usize;
+                key.backward = true;
+            }
         }
+        key
+    }
+
+    /// Largest goal offset behind t for spacing s inside t's forward run, capped by `max_goal`.
+    fn back_goal_limit(&self, traj: usize, time: usize, spacing: usize) -> usize {
+        let start = self.trajs[traj].run_of(time).map_or(0, |r| r.frames.start);
+        self.cfg
+            .max_goal
+            .min(time.saturating_sub(start) / spacing.max(1))
     }
 
     /// A random frame of another trajectory of `traj`'s dataset (None if it has no other).
@@ -532,6 +556,7 @@ impl SampleIndex {
             spacing,
             goal_offset,
             negative: None,
+            backward: false,
         })
     }
 
@@ -596,7 +621,7 @@ impl SampleIndex {
             ds.metric_waypoint_spacing,
         );
         let (phi, phi_guarded) = guard_step_size(raw, self.cfg.min_step_size);
-        let l = labels(
+        let mut l = labels(
             &tr.positions,
             &tr.yaws,
             key.time,
@@ -605,6 +630,24 @@ impl SampleIndex {
             phi,
             &self.cfg,
         );
+        if key.backward {
+            // The goal g steps back: its true position and distance, and no action (the
+            // waypoints lead away from it).
+            let (goal, clamped) = clamp_frame(
+                tr.len(),
+                key.time as isize - (key.goal_offset * key.spacing) as isize,
+            );
+            let gl = to_local(
+                tr.positions[key.time],
+                tr.yaws[key.time],
+                tr.positions[goal],
+            );
+            l.goal_frame = goal;
+            l.goal_position = [(gl[0] / phi) as f32, (gl[1] / phi) as f32];
+            l.distance = (distance(tr.positions[key.time], tr.positions[goal]) / phi) as f32;
+            l.action_mask = false;
+            l.padded |= clamped;
+        }
         // A mined negative: the goal image of another trajectory, at the largest distance and
         // with no action to learn (GNM/ViNT's negative mining).
         let (goal_image, distance, action_mask) = match key.negative {
@@ -660,6 +703,7 @@ impl SampleIndex {
             spacing,
             goal_offset,
             negative: None,
+            backward: false,
         })
     }
 }

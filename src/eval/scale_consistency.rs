@@ -488,6 +488,7 @@ pub fn rows_for(
                     spacing: s,
                     goal_offset: 1,
                     negative: None,
+                    backward: false,
                 })
                 .map_err(|e| anyhow::anyhow!("{e}"))?;
             if sample.padded {

@@ -59,6 +59,19 @@ pub struct VistaConfig {
     /// shortcut of behaviour cloning from observation histories); this tests that. The sim
     /// VISTA trained without them drove worse (README "Closed-loop benchmark").
     pub context_images: bool,
+    /// An auxiliary head on the action readout token that predicts the goal's bearing (unit
+    /// vector of its position in the current frame), trained by `loss.goal_weight`. A route
+    /// drive passes each place once, so the current image alone predicts the waypoints and
+    /// the action loss gives no reason to look at the goal; this head asks the action token
+    /// to carry where the goal lies. Deployment ignores its output.
+    pub goal_head: bool,
+    /// true: the decoder also gets the goal's image tokens minus the current frame's, grid
+    /// cell by grid cell, as one more frame of tokens (with its own learned embedding, starting
+    /// at zero). With frozen stand-in features, the sim VISTA's decoder did not learn to compare
+    /// the two images in its budget (the goal-bearing loss stayed at the image-only baseline);
+    /// a per-cell difference makes "the goal is nearer, or turned" a linear read-out. The
+    /// paper's DINOv3 VISTA has no such tokens.
+    pub goal_difference: bool,
 }
 
 impl Default for VistaConfig {
@@ -83,6 +96,8 @@ impl Default for VistaConfig {
             learn_angle: true,
             decoder_rope_base: 100.0,
             context_images: true,
+            goal_head: false,
+            goal_difference: false,
         }
     }
 }
@@ -166,7 +181,7 @@ impl VistaConfig {
         };
         let e = &self.encoder;
         let d = self.d_model;
-        let checks: [(&str, usize, Option<usize>); 12] = [
+        let checks: [(&str, usize, Option<usize>); 14] = [
             (
                 "encoder.hidden_size",
                 e.hidden_size,
@@ -219,6 +234,16 @@ impl VistaConfig {
                 self.use_action_history as usize,
                 Some(tensors.contains_key("action_history.fc1.weight") as usize),
             ),
+            (
+                "goal_head",
+                self.goal_head as usize,
+                Some(tensors.contains_key("goal_head.fc1.weight") as usize),
+            ),
+            (
+                "goal_difference",
+                self.goal_difference as usize,
+                Some(tensors.contains_key("goal_difference.weight") as usize),
+            ),
         ];
         let mut out: Vec<String> = checks
             .iter()
@@ -266,6 +291,12 @@ impl VistaConfig {
             readout: EmbeddingConfig::new(2, d).init(device),
             distance_head: head(1),
             action_head: head(self.horizon * self.action_dim()),
+            goal_head: self.goal_head.then(|| head(2)),
+            goal_difference: self.goal_difference.then(|| {
+                EmbeddingConfig::new(1, d)
+                    .with_initializer(burn::nn::Initializer::Zeros)
+                    .init(device)
+            }),
             context: self.context,
             horizon: self.horizon,
             action_dim: self.action_dim(),
@@ -310,6 +341,10 @@ pub struct Vista {
     pub readout: Embedding,
     pub distance_head: Head,
     pub action_head: Head,
+    /// [`VistaConfig::goal_head`].
+    pub goal_head: Option<Head>,
+    /// [`VistaConfig::goal_difference`]: the difference tokens' embedding `[1, d]`.
+    pub goal_difference: Option<Embedding>,
     context: usize,
     horizon: usize,
     action_dim: usize,
@@ -332,6 +367,8 @@ pub struct VistaOutput {
     pub distance: Tensor<1>,
     /// `[B, ℓ, 4]` (x/φ, y/φ cumulative, unit (cos, sin)) or `[B, ℓ, 2]` without angles.
     pub action: Tensor<3>,
+    /// `[B, 2]`: the goal's predicted bearing (cos, sin), with [`VistaConfig::goal_head`].
+    pub goal: Option<Tensor<2>>,
 }
 
 /// One row of [`VistaOutput`] on the host: (distance, waypoints `[x, y, cos, sin]`).
@@ -491,8 +528,17 @@ impl Vista {
         };
         let (frames, f) = (frames.slice([0..b, first..f, 0..t, 0..d]), f - first);
         let img_temporal = temporal.clone().slice([first..first + f, 0..d]);
+        // Goal minus current frame, cell by cell (the goal is the last frame, the current
+        // observation the one before it).
+        let difference = self.goal_difference.as_ref().map(|e| {
+            let goal = frames.clone().slice([0..b, f - 1..f, 0..t, 0..d]);
+            let current = frames.clone().slice([0..b, f - 2..f - 1, 0..t, 0..d]);
+            (goal - current).reshape([b, t, d]) + e.weight.val().unsqueeze::<3>()
+        });
         let img = (frames + img_temporal.reshape([1, f, 1, d])).reshape([b, f * t, d]);
         let mut seq = vec![img];
+        let image_frames = f + difference.is_some() as usize;
+        seq.extend(difference);
         if let (Some(mlp), Some(hist)) = (&self.action_history, history) {
             let [_, nh, _] = hist.dims();
             assert_eq!(
@@ -511,11 +557,12 @@ impl Vista {
         }
         seq.push(self.readout.weight.val().unsqueeze::<3>().expand([b, 2, d]));
         let x = Tensor::cat(seq, 1);
-        let rope = self.decoder.image_rope(f, grid, d, &device);
+        let rope = self.decoder.image_rope(image_frames, grid, d, &device);
         let out = self.decoder.forward_tail(x, 2, &rope, int8);
         let dist_tok = out.clone().slice([0..b, 0..1, 0..d]).reshape([b, d]);
         let act_tok = out.slice([0..b, 1..2, 0..d]).reshape([b, d]);
         let distance = self.distance_head.forward(dist_tok).reshape([b]);
+        let goal = self.goal_head.as_ref().map(|h| h.forward(act_tok.clone()));
         let raw = self
             .action_head
             .forward(act_tok)
@@ -523,6 +570,7 @@ impl Vista {
         VistaOutput {
             distance,
             action: self.finish_action(raw),
+            goal,
         }
     }
 
@@ -622,11 +670,13 @@ pub fn sharded(
         return part(0..b);
     }
     let outs: Vec<VistaOutput> = ranges.into_par_iter().map(&part).collect();
+    let goal: Option<Vec<_>> = outs.iter().map(|o| o.goal.clone()).collect();
     let (distance, action): (Vec<_>, Vec<_>) =
         outs.into_iter().map(|o| (o.distance, o.action)).unzip();
     VistaOutput {
         distance: Tensor::cat(distance, 0),
         action: Tensor::cat(action, 0),
+        goal: goal.map(|g| Tensor::cat(g, 0)),
     }
 }
 
@@ -814,6 +864,85 @@ mod tests {
             old.context_images,
             "old checkpoints read with context images"
         );
+    }
+
+    /// The goal head adds a `[B, 2]` output and leaves the deployed outputs alone; its weights
+    /// travel in the exported tensors, and a config that contradicts them is named.
+    #[test]
+    fn the_goal_head_adds_a_bearing_and_changes_nothing_else() {
+        let device = Device::flex();
+        let base = VistaConfig {
+            dropout: 0.0,
+            ..VistaConfig::tiny(32)
+        };
+        let with = VistaConfig {
+            goal_head: true,
+            ..base.clone()
+        };
+        let model = with.init(&device);
+        let t = weights::collect(&model);
+        assert!(t.contains_key("goal_head.fc2.weight"));
+        assert_eq!(
+            with.disagreements(&t),
+            Vec::<String>::new(),
+            "its own tensors agree"
+        );
+        assert_eq!(base.disagreements(&t), ["goal_head: config 0, tensors 1"]);
+        let mut plain_t = t.clone();
+        plain_t.retain(|k, _| !k.starts_with("goal_head."));
+        let plain = weights::load(base.init(&device), &plain_t, true, "no head").unwrap();
+        let obs = Tensor::<5>::ones([2, 5, 3, 32, 32], &device) * 0.3;
+        let goal = Tensor::<4>::zeros([2, 3, 32, 32], &device);
+        let history = Tensor::<3>::from_floats([[[1.0, 0.1, 1.0, 0.0]; 4]; 2], &device);
+        let run = |m: &Vista| m.forward(obs.clone(), goal.clone(), Some(history.clone()), 1.0);
+        let (a, b) = (run(&model), run(&plain));
+        assert_eq!(a.goal.as_ref().map(|g| g.dims()), Some([2, 2]));
+        assert!(b.goal.is_none());
+        assert_eq!(a.to_rows().unwrap(), b.to_rows().unwrap());
+        let old: VistaConfig = serde_json::from_str("{}").unwrap();
+        assert!(!old.goal_head, "old checkpoints read without a goal head");
+    }
+
+    /// Difference tokens: their embedding starts at zero and travels in the tensors; with the
+    /// rest of the weights the same, they make the output depend on how the goal differs from
+    /// the current frame, with context images or without.
+    #[test]
+    fn goal_difference_tokens_are_attended_and_exported() {
+        let device = Device::flex();
+        for context_images in [true, false] {
+            let base = VistaConfig {
+                dropout: 0.0,
+                context_images,
+                ..VistaConfig::tiny(32)
+            };
+            let with = VistaConfig {
+                goal_difference: true,
+                ..base.clone()
+            };
+            let model = with.init(&device);
+            let t = weights::collect(&model);
+            let e = &t["goal_difference.weight"];
+            assert_eq!(e.shape, [1, 32]);
+            assert!(e.data.iter().all(|v| *v == 0.0));
+            assert_eq!(
+                base.disagreements(&t),
+                ["goal_difference: config 0, tensors 1"]
+            );
+            let mut plain_t = t.clone();
+            plain_t.remove("goal_difference.weight");
+            let plain = weights::load(base.init(&device), &plain_t, true, "no tokens").unwrap();
+            let obs = Tensor::<5>::ones([1, 5, 3, 32, 32], &device) * 0.3;
+            let goal = Tensor::<4>::ones([1, 3, 32, 32], &device) * -0.5;
+            let history = Tensor::<3>::from_floats([[[1.0, 0.1, 1.0, 0.0]; 4]], &device);
+            let run = |m: &Vista| {
+                m.forward(obs.clone(), goal.clone(), Some(history.clone()), 1.0)
+                    .to_rows()
+                    .unwrap()
+            };
+            let (a, b) = (run(&model), run(&plain));
+            assert!(a[0].0.is_finite() && a[0].1.len() == 5);
+            assert_ne!(a, b, "context_images {context_images}");
+        }
     }
 
     /// The authors start the temporal embedding at zero (Burn's Embedding draws N(0, 1)).

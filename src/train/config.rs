@@ -193,6 +193,17 @@ impl TrainConfig {
                 "loss.turn_weight must be a finite number ≥ 0, got {tw}"
             ));
         }
+        let gw = self.loss.goal_weight;
+        if !(gw.is_finite() && gw >= 0.0) {
+            return Err(format!(
+                "loss.goal_weight must be a finite number ≥ 0, got {gw}"
+            ));
+        }
+        if gw > 0.0 && !self.model.goal_head {
+            return Err(format!(
+                "loss.goal_weight = {gw} needs model.goal_head = true (the head it trains)"
+            ));
+        }
         if self.model.context != self.data.sample.context
             || self.model.horizon != self.data.sample.horizon
         {

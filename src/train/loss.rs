@@ -19,6 +19,11 @@ pub struct LossConfig {
     /// uniform weights let a model that drives straight score well. 0 (the default) is the
     /// paper's loss; evaluation metrics are always unweighted.
     pub turn_weight: f64,
+    /// β ≥ 0: weight of the goal-bearing loss, the mean squared error between the goal head's
+    /// output and the unit vector towards the goal, over samples whose goal lies more than one
+    /// step away (a nearer goal's bearing is odometry noise). Needs `model.goal_head`; 0 (the
+    /// default) is the paper's loss.
+    pub goal_weight: f64,
 }
 
 impl Default for LossConfig {
@@ -27,6 +32,7 @@ impl Default for LossConfig {
             lambda: 0.5,
             mu: 0.01,
             turn_weight: 0.0,
+            goal_weight: 0.0,
         }
     }
 }
@@ -37,6 +43,8 @@ pub struct Labels {
     pub action: Tensor<3>,
     pub distance: Tensor<1>,
     pub mask: Tensor<1>,
+    /// `[B, 2]`: the goal's position in the current frame, /φ (for [`LossConfig::goal_weight`]).
+    pub goal_position: Option<Tensor<2>>,
 }
 
 /// Scalars are `[1]` tensors so the total can be back-propagated.
@@ -49,17 +57,20 @@ pub struct LossOutput {
     pub cos_sim: Tensor<1>,
     /// Cosine similarity of the whole flattened xy trajectory (masked like the loss).
     pub multi_cos_sim: Tensor<1>,
+    /// The goal-bearing MSE (0 without a goal head or goal labels).
+    pub goal: Tensor<1>,
 }
 
-/// λ·w_a·L_action + μ(1−λ)·w_d·L_distance.
+/// λ·w_a·L_action + μ(1−λ)·w_d·L_distance + β·w_d·L_goal (the goal term, like the distance,
+/// counts every sample).
 fn combine(
-    action: &Tensor<1>,
-    distance: &Tensor<1>,
+    (action, distance, goal): (&Tensor<1>, &Tensor<1>, &Tensor<1>),
     cfg: &LossConfig,
     (action_w, distance_w): (f64, f64),
 ) -> Tensor<1> {
     action.clone() * (cfg.lambda * action_w)
         + distance.clone() * (cfg.mu * (1.0 - cfg.lambda) * distance_w)
+        + goal.clone() * (cfg.goal_weight * distance_w)
 }
 
 impl LossOutput {
@@ -67,11 +78,16 @@ impl LossOutput {
     /// by `action_w`, the distance term by `distance_w`, the total rebuilt from both.
     pub fn weighted(self, cfg: &LossConfig, (action_w, distance_w): (f64, f64)) -> LossOutput {
         LossOutput {
-            total: combine(&self.action, &self.distance, cfg, (action_w, distance_w)),
+            total: combine(
+                (&self.action, &self.distance, &self.goal),
+                cfg,
+                (action_w, distance_w),
+            ),
             action: self.action * action_w,
             distance: self.distance * distance_w,
             cos_sim: self.cos_sim * action_w,
             multi_cos_sim: self.multi_cos_sim * action_w,
+            goal: self.goal * distance_w,
         }
     }
 
@@ -83,6 +99,7 @@ impl LossOutput {
             distance: self.distance + other.distance,
             cos_sim: self.cos_sim + other.cos_sim,
             multi_cos_sim: self.multi_cos_sim + other.multi_cos_sim,
+            goal: self.goal + other.goal,
         }
     }
 }
@@ -130,7 +147,11 @@ pub fn vista_loss(out: &VistaOutput, labels: &Labels, cfg: &LossConfig) -> LossO
     let distance = (out.distance.clone() - labels.distance.clone())
         .square()
         .mean();
-    let total = combine(&action, &distance, cfg, (1.0, 1.0));
+    let goal = match (&out.goal, &labels.goal_position) {
+        (Some(pred), Some(pos)) => goal_bearing_loss(pred.clone(), pos.clone()),
+        _ => distance.zeros_like(),
+    };
+    let total = combine((&action, &distance, &goal), cfg, (1.0, 1.0));
 
     let pxy = out.action.clone().detach().slice([0..b, 0..l, 0..2]);
     let lxy = labels.action.clone().slice([0..b, 0..l, 0..2]);
@@ -147,12 +168,38 @@ pub fn vista_loss(out: &VistaOutput, labels: &Labels, cfg: &LossConfig) -> LossO
         distance,
         cos_sim,
         multi_cos_sim,
+        goal,
     }
+}
+
+/// Mean over the batch of ‖pred − g/‖g‖‖² / 2 for goals g more than one step away; nearer
+/// goals count 0 (the batch mean keeps the term's scale independent of how many there are).
+fn goal_bearing_loss(pred: Tensor<2>, position: Tensor<2>) -> Tensor<1> {
+    let norm = position.clone().square().sum_dim(1).sqrt();
+    let far = norm.clone().greater_elem(1.0).float();
+    let unit = position / norm.clamp_min(1.0);
+    ((pred - unit).square().mean_dim(1) * far).mean()
 }
 
 #[cfg(test)]
 mod tests {
-    use super::turn_weights;
+    use super::{goal_bearing_loss, turn_weights};
+    use burn::tensor::{Device, Tensor, TensorData};
+
+    /// By hand: a goal at (3, 4) has bearing (0.6, 0.8), so predicting (1, 0) costs
+    /// (0.4² + 0.8²)/2 = 0.4; a goal half a step away counts 0; a goal at (0, −2) against a
+    /// prediction of (0.6, 0.8) costs (0.6² + 1.8²)/2 = 1.8. The mean over the 3 rows is 2.2/3.
+    #[test]
+    fn the_goal_bearing_loss_compares_with_the_unit_vector_to_far_goals_only() {
+        let device = Device::flex();
+        let t = |v: [f32; 6]| Tensor::<2>::from_data(TensorData::new(v.to_vec(), [3, 2]), &device);
+        let loss = goal_bearing_loss(
+            t([1.0, 0.0, 0.0, 0.0, 0.6, 0.8]),
+            t([3.0, 4.0, 0.5, 0.0, 0.0, -2.0]),
+        );
+        let got = loss.to_data().try_into_vec_as::<f32>().unwrap()[0];
+        assert!((got - 2.2 / 3.0).abs() < 1e-5, "{got}");
+    }
 
     /// One sample of ℓ = 2 waypoints whose last heading is `psi`.
     fn labels(psi: f32) -> Vec<f32> {

@@ -70,6 +70,9 @@ pub struct StepMetrics {
     pub multi_cos_sim: Option<f64>,
     /// Samples of the step whose action label counts (mask = 1).
     pub action_samples: usize,
+    /// The goal-bearing loss, with `model.goal_head`.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub goal_loss: Option<f64>,
     pub lr: f64,
     pub encoder_lr: f64,
     pub grad_norm: f64,
@@ -90,6 +93,9 @@ pub struct EvalMetrics {
     pub distance_loss: f64,
     pub cos_sim: Option<f64>,
     pub action_samples: usize,
+    /// The goal-bearing loss, with `model.goal_head`.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub goal_loss: Option<f64>,
 }
 
 #[derive(Debug, thiserror::Error)]
@@ -485,6 +491,7 @@ impl Trainer {
             action: batch.action.clone(),
             distance: batch.distance.clone(),
             mask: batch.action_mask.clone(),
+            goal_position: Some(batch.goal_position.clone()),
         };
         let mut loss = vista_loss(&out, &labels, &self.config.loss);
         if weights != (1.0, 1.0) {
@@ -541,7 +548,7 @@ impl Trainer {
                 }
                 let n: usize = micro.iter().map(Batch::len).sum();
                 let mut grads = GradMap::new();
-                let mut sums = [0.0f64; 5];
+                let mut sums = [0.0f64; 6];
                 let mut labelled = 0usize;
                 for (i, b) in micro.iter().enumerate() {
                     labelled += mask_count(&b.action_mask);
@@ -556,6 +563,7 @@ impl Trainer {
                         &loss.distance,
                         &loss.cos_sim,
                         &loss.multi_cos_sim,
+                        &loss.goal,
                     ]) {
                         *s += w * scalar(t);
                     }
@@ -582,6 +590,7 @@ impl Trainer {
                     cos_sim: (labelled > 0).then_some(sums[3]),
                     multi_cos_sim: (labelled > 0).then_some(sums[4]),
                     action_samples: labelled,
+                    goal_loss: self.config.model.goal_head.then_some(sums[5]),
                     lr,
                     encoder_lr: if freeze { 0.0 } else { enc_lr },
                     grad_norm,
@@ -759,7 +768,7 @@ pub fn evaluate(
 ) -> anyhow::Result<EvalMetrics> {
     let model = model.valid();
     // [total, distance] per sample; [action, cos] summed over labelled samples only.
-    let (mut total, mut distance, mut action, mut cos) = (0.0, 0.0, 0.0, 0.0);
+    let (mut total, mut distance, mut action, mut cos, mut goal) = (0.0, 0.0, 0.0, 0.0, 0.0);
     let (mut n, mut labelled) = (0usize, 0usize);
     for b in batches {
         let b = b?;
@@ -772,12 +781,14 @@ pub fn evaluate(
             action: plain(b.action.clone()),
             distance: plain(b.distance.clone()),
             mask: plain(b.action_mask.clone()),
+            goal_position: Some(plain(b.goal_position.clone())),
         };
         let l = vista_loss(&out, &labels, &config.loss);
         let w = b.len() as f64;
         let m = mask_count(&b.action_mask) as f64;
         total += w * scalar(&l.total);
         distance += w * scalar(&l.distance);
+        goal += w * scalar(&l.goal);
         // The batch value is Σ_masked / B / (m / B + 0.01): undo the authors' batch scaling,
         // so the dataset figure is a plain mean over labelled samples.
         action += scalar(&l.action) * (m + 0.01 * w);
@@ -797,6 +808,7 @@ pub fn evaluate(
         distance_loss: distance / d,
         cos_sim: per_label(cos),
         action_samples: labelled,
+        goal_loss: config.model.goal_head.then_some(goal / d),
     })
 }
 

@@ -68,6 +68,21 @@ impl BatchSource for MemSource {
                     TensorData::new(idx.iter().map(|p| (p % 2) as f32).collect::<Vec<_>>(), [b]),
                     d,
                 ),
+                // The goal `i % 7` steps ahead (its distance label), half as far to one side
+                // or the other, or straight ahead.
+                goal_position: Tensor::from_data(
+                    TensorData::new(
+                        idx.iter()
+                            .flat_map(|&p| {
+                                let d = cols[4][idx.iter().position(|&q| q == p).unwrap()];
+                                let side = (p % 3) as f32 - 1.0;
+                                [d, 0.5 * side * d]
+                            })
+                            .collect::<Vec<_>>(),
+                        [b, 2],
+                    ),
+                    d,
+                ),
                 datasets: vec!["mem".into(); b],
                 keys: vec![],
                 positions: idx.clone(),

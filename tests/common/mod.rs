@@ -115,5 +115,7 @@ pub fn tiny_vista_config(use_action_history: bool) -> vista::model::vista::Vista
         learn_angle: true,
         decoder_rope_base: 100.0,
         context_images: true,
+        goal_head: false,
+        goal_difference: false,
     }
 }
