@@ -591,22 +591,23 @@ fn mined_negatives_take_another_trajectorys_goal_at_the_largest_distance() {
     assert!(bad_cfg.validate().unwrap_err().contains("negative_prob"));
 }
 
+/// The default index and one under `cfg` of a single 120-frame trajectory along +x, 0.05 m per
+/// frame at 4 Hz.
+fn straight_track_indexes(cfg: SampleConfig) -> (SampleIndex, SampleIndex) {
+    let traj = || vec![along_x("t0", steps(120, 0.05))];
+    let index = |c| SampleIndex::new(c, vec![("d".into(), dataset(4.0, 0), traj())]).unwrap();
+    (index(SampleConfig::default()), index(cfg))
+}
+
 #[test]
 fn start_padding_offers_the_trajectory_start_with_zero_history() {
     // One 120-frame trajectory along +x, 0.05 m per frame at 4 Hz: spacings 1 … 2 (down to
     // 2 Hz). The authors' index: 4·2 ≤ t < 120 − 5·2, 102 anchors. With start padding the first
     // run starts at t = 0: 110.
-    let traj = || vec![along_x("t0", steps(120, 0.05))];
-    let plain = SampleIndex::new(
-        SampleConfig::default(),
-        vec![("d".into(), dataset(4.0, 0), traj())],
-    )
-    .unwrap();
-    let cfg = SampleConfig {
+    let (plain, idx) = straight_track_indexes(SampleConfig {
         start_padding: true,
         ..SampleConfig::default()
-    };
-    let idx = SampleIndex::new(cfg, vec![("d".into(), dataset(4.0, 0), traj())]).unwrap();
+    });
     assert_eq!((plain.len(), idx.len()), (102, 110));
     assert_eq!(idx.anchor(0).time, 0);
     assert_eq!(idx.anchor(109).time, 109);
@@ -638,17 +639,10 @@ fn start_padding_offers_the_trajectory_start_with_zero_history() {
 fn backward_goals_lie_behind_with_their_true_distance_and_no_action() {
     // One 120-frame trajectory along +x, 0.05 m per frame at 4 Hz (spacings 1 … 2): φ = 0.05·s
     // m, so a goal g steps behind sits at (−g, 0) in units of φ, at distance g.
-    let traj = || vec![along_x("t0", steps(120, 0.05))];
-    let plain = SampleIndex::new(
-        SampleConfig::default(),
-        vec![("d".into(), dataset(4.0, 0), traj())],
-    )
-    .unwrap();
-    let cfg = SampleConfig {
+    let (plain, idx) = straight_track_indexes(SampleConfig {
         backward_goal_prob: 0.5,
         ..SampleConfig::default()
-    };
-    let idx = SampleIndex::new(cfg, vec![("d".into(), dataset(4.0, 0), traj())]).unwrap();
+    });
     let (mut backward, mut total) = (0usize, 0usize);
     for epoch in 0..10 {
         for i in 0..idx.len() {

@@ -866,6 +866,22 @@ mod tests {
         );
     }
 
+    /// A model of `with`, the model of `base` holding the same weights but those under
+    /// `extra` (which only `with` has), and `with`'s tensors.
+    fn with_and_without(
+        with: &VistaConfig,
+        base: &VistaConfig,
+        extra: &str,
+        device: &Device,
+    ) -> (Vista, Vista, weights::TensorMap) {
+        let model = with.init(device);
+        let t = weights::collect(&model);
+        let mut shared = t.clone();
+        shared.retain(|k, _| !k.starts_with(extra));
+        let plain = weights::load(base.init(device), &shared, true, extra).unwrap();
+        (model, plain, t)
+    }
+
     /// The goal head adds a `[B, 2]` output and leaves the deployed outputs alone; its weights
     /// travel in the exported tensors, and a config that contradicts them is named.
     #[test]
@@ -879,8 +895,7 @@ mod tests {
             goal_head: true,
             ..base.clone()
         };
-        let model = with.init(&device);
-        let t = weights::collect(&model);
+        let (model, plain, t) = with_and_without(&with, &base, "goal_head.", &device);
         assert!(t.contains_key("goal_head.fc2.weight"));
         assert_eq!(
             with.disagreements(&t),
@@ -888,9 +903,6 @@ mod tests {
             "its own tensors agree"
         );
         assert_eq!(base.disagreements(&t), ["goal_head: config 0, tensors 1"]);
-        let mut plain_t = t.clone();
-        plain_t.retain(|k, _| !k.starts_with("goal_head."));
-        let plain = weights::load(base.init(&device), &plain_t, true, "no head").unwrap();
         let obs = Tensor::<5>::ones([2, 5, 3, 32, 32], &device) * 0.3;
         let goal = Tensor::<4>::zeros([2, 3, 32, 32], &device);
         let history = Tensor::<3>::from_floats([[[1.0, 0.1, 1.0, 0.0]; 4]; 2], &device);
@@ -919,8 +931,7 @@ mod tests {
                 goal_difference: true,
                 ..base.clone()
             };
-            let model = with.init(&device);
-            let t = weights::collect(&model);
+            let (model, plain, t) = with_and_without(&with, &base, "goal_difference.", &device);
             let e = &t["goal_difference.weight"];
             assert_eq!(e.shape, [1, 32]);
             assert!(e.data.iter().all(|v| *v == 0.0));
@@ -928,9 +939,6 @@ mod tests {
                 base.disagreements(&t),
                 ["goal_difference: config 0, tensors 1"]
             );
-            let mut plain_t = t.clone();
-            plain_t.remove("goal_difference.weight");
-            let plain = weights::load(base.init(&device), &plain_t, true, "no tokens").unwrap();
             let obs = Tensor::<5>::ones([1, 5, 3, 32, 32], &device) * 0.3;
             let goal = Tensor::<4>::ones([1, 3, 32, 32], &device) * -0.5;
             let history = Tensor::<3>::from_floats([[[1.0, 0.1, 1.0, 0.0]; 4]], &device);
