@@ -184,17 +184,32 @@ pub fn labels(
     };
     let waypoints = way_frames.iter().map(|&f| step(t, f)).collect();
     let history = obs_frames.windows(2).map(|w| step(w[0], w[1])).collect();
-    let gl = to_local(positions[t], yaws[t], positions[goal_frame]);
+    let (goal_position, goal_distance) = goal_labels(positions, yaws, t, goal_frame, inv);
     Labels {
         obs_frames,
         goal_frame,
         waypoints,
         history,
-        goal_position: [(gl[0] * inv) as f32, (gl[1] * inv) as f32],
-        distance: (distance(positions[t], positions[goal_frame]) * inv) as f32,
+        goal_position,
+        distance: goal_distance,
         action_mask: cfg.action_mask(g, distance(positions[t], positions[goal_frame])),
         padded,
     }
+}
+
+/// The goal frame's position in frame t's pose and its distance, both × `inv` = 1/φ.
+fn goal_labels(
+    positions: &[[f64; 2]],
+    yaws: &[f64],
+    t: usize,
+    goal: usize,
+    inv: f64,
+) -> ([f32; 2], f32) {
+    let gl = to_local(positions[t], yaws[t], positions[goal]);
+    (
+        [(gl[0] * inv) as f32, (gl[1] * inv) as f32],
+        (distance(positions[t], positions[goal]) * inv) as f32,
+    )
 }
 
 /// A run of frames with no backward step, with its per-spacing step sizes precomputed.
@@ -637,14 +652,9 @@ impl SampleIndex {
                 tr.len(),
                 key.time as isize - (key.goal_offset * key.spacing) as isize,
             );
-            let gl = to_local(
-                tr.positions[key.time],
-                tr.yaws[key.time],
-                tr.positions[goal],
-            );
             l.goal_frame = goal;
-            l.goal_position = [(gl[0] / phi) as f32, (gl[1] / phi) as f32];
-            l.distance = (distance(tr.positions[key.time], tr.positions[goal]) / phi) as f32;
+            (l.goal_position, l.distance) =
+                goal_labels(&tr.positions, &tr.yaws, key.time, goal, 1.0 / phi);
             l.action_mask = false;
             l.padded |= clamped;
         }

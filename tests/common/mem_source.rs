@@ -73,8 +73,8 @@ impl BatchSource for MemSource {
                 goal_position: Tensor::from_data(
                     TensorData::new(
                         idx.iter()
-                            .flat_map(|&p| {
-                                let d = cols[4][idx.iter().position(|&q| q == p).unwrap()];
+                            .zip(&cols[4])
+                            .flat_map(|(&p, &d)| {
                                 let side = (p % 3) as f32 - 1.0;
                                 [d, 0.5 * side * d]
                             })
