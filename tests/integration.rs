@@ -23,6 +23,7 @@ mod pretrain_encoder;
 mod ros2_msgs;
 mod sim_cli;
 mod sim_closed_loop;
+mod sim_dagger;
 mod sim_metrics;
 mod sim_robot;
 mod sim_scenarios;

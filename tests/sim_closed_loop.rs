@@ -242,3 +242,99 @@ fn noisy_odometry_and_late_actuation_still_run() {
     let c = run_trial(&mut nav, &s, &map, cell, 2, &o).unwrap();
     assert_ne!(a.start, c.start);
 }
+
+/// A model that has learned nothing: every node 5 m away, waypoints straight ahead.
+struct Blind(usize);
+
+impl Predictor for Blind {
+    fn context_len(&self) -> usize {
+        5
+    }
+    fn num_nodes(&self) -> usize {
+        self.0
+    }
+    fn predict(&mut self, _: &Context, candidates: &[usize]) -> anyhow::Result<Vec<Prediction>> {
+        let waypoints: Vec<[f32; 4]> = (1..=5).map(|j| [j as f32, 0.0, 1.0, 0.0]).collect();
+        Ok(candidates
+            .iter()
+            .map(|_| Prediction {
+                distance: 50.0,
+                waypoints: waypoints.clone(),
+            })
+            .collect())
+    }
+}
+
+impl SimPredictor for Blind {}
+
+/// `vista-sim --ablate`: with the oracle's distances the blind model still drives straight
+/// into the sharp turn's wall (its steering is what fails); with the oracle's waypoints it
+/// drives the whole route but never reports the goal (its localization is what fails), and
+/// each answer carries the other half unchanged.
+#[test]
+fn ablation_swaps_one_half_of_the_answer() {
+    use vista::eval::closed_loop::ablation::{Ablated, Ablation};
+    let dir = tempfile::tempdir().unwrap();
+    let o = opts();
+    let (s, map) = setup(ScenarioKind::SharpTurn, dir.path());
+    let cell = &Cell::paper()[0];
+    let mut outcomes = vec![];
+    for part in [Ablation::OracleDistance, Ablation::OracleWaypoints] {
+        let oracle = navigator(&s, &map, 1.0).into_predictor();
+        let ablated = Ablated::new(Blind(map.len()), oracle, part).unwrap();
+        let mut nav = Navigator::new(ablated, cell.nav_config(&o.nav)).unwrap();
+        let r = run_trial(&mut nav, &s, &map, cell, 0, &o).unwrap();
+        eprintln!("{}: {}", part.name(), summary(&r));
+        outcomes.push((r.metrics.stop, r.metrics.path_length_m));
+    }
+    assert_eq!(outcomes[0].0, StopReason::Collision, "{outcomes:?}");
+    assert!(outcomes[0].1 < 0.6 * s.reference_length(), "{outcomes:?}");
+    assert_ne!(outcomes[1].0, StopReason::GoalReported, "{outcomes:?}");
+    assert_ne!(outcomes[1].0, StopReason::Collision, "{outcomes:?}");
+    assert!(outcomes[1].1 > 0.9 * s.reference_length(), "{outcomes:?}");
+
+    // The halves themselves, at the start pose.
+    let mut oracle = navigator(&s, &map, 1.0).into_predictor();
+    oracle.start_trial();
+    let truth = Truth {
+        pose: s.start,
+        world: &s.world,
+        step_size: 0.1,
+        time: 0.0,
+    };
+    oracle.observe(&truth);
+    let context = Context {
+        frames: vec![],
+        history: vec![],
+    };
+    let expect = oracle.predict(&context, &[0, 1]).unwrap();
+    for part in [Ablation::OracleDistance, Ablation::OracleWaypoints] {
+        let mut oracle = navigator(&s, &map, 1.0).into_predictor();
+        oracle.start_trial();
+        let mut a = Ablated::new(Blind(map.len()), oracle, part).unwrap();
+        a.observe(&truth);
+        let got = a.predict(&context, &[0, 1]).unwrap();
+        let blind = Blind(map.len()).predict(&context, &[0, 1]).unwrap();
+        for ((g, e), b) in got.iter().zip(&expect).zip(&blind) {
+            match part {
+                Ablation::OracleDistance => {
+                    assert_eq!((g.distance, &g.waypoints), (e.distance, &b.waypoints))
+                }
+                Ablation::OracleWaypoints => {
+                    assert_eq!((g.distance, &g.waypoints), (b.distance, &e.waypoints))
+                }
+            }
+        }
+    }
+    assert!(Ablated::new(
+        Blind(map.len() + 1),
+        navigator(&s, &map, 1.0).into_predictor(),
+        Ablation::OracleDistance
+    )
+    .is_err());
+    assert!("oracle-steer".parse::<Ablation>().is_err());
+    assert_eq!(
+        "oracle-waypoints".parse::<Ablation>(),
+        Ok(Ablation::OracleWaypoints)
+    );
+}

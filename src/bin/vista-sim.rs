@@ -17,6 +17,7 @@ use clap::Parser;
 use indicatif::{ProgressBar, ProgressStyle};
 
 use vista::backend::Backend;
+use vista::eval::closed_loop::ablation::Ablation;
 use vista::eval::closed_loop::bench::{
     run_contender, Contender, ContenderKind, ContenderRun, ScenarioReport,
 };
@@ -45,6 +46,11 @@ struct Cli {
     /// Also drive the ground-truth route at F × the deploy step (e.g. 3 or 0.333); repeatable.
     #[arg(long)]
     misjudged: Vec<f64>,
+    /// Also drive each checkpoint with half of its answer from the ground truth:
+    /// oracle-distance (localization) or oracle-waypoints (steering); repeatable. Tells which
+    /// half a failing model gets wrong.
+    #[arg(long)]
+    ablate: Vec<Ablation>,
     /// sharp_turn, rooms, loop, door_closed, or all; repeatable.
     #[arg(long, required = true)]
     scenario: Vec<String>,
@@ -112,6 +118,44 @@ enum SimCmd {
     /// Pretrain a VISTA config's encoder on views of the training worlds (the stand-in for
     /// DINOv3's weights) and write it as a Hugging Face folder for `--init-encoder`.
     PretrainEncoder(PretrainArgs),
+    /// DAgger: drive a checkpoint once in each training route world of a preset and write the
+    /// expert's way back onto the route from poses it reached, as one more dataset.
+    Dagger(DaggerArgs),
+}
+
+#[derive(clap::Args)]
+struct DaggerArgs {
+    /// The model to drive (an exported model.safetensors).
+    #[arg(long)]
+    checkpoint: PathBuf,
+    /// The synthetic preset whose route worlds are driven (its training worlds).
+    #[arg(long, default_value = "sim")]
+    preset: vista::data::synth::Preset,
+    /// Data root the dataset goes into (its data_config.toml gains the entry).
+    #[arg(long)]
+    root: PathBuf,
+    /// Dataset name.
+    #[arg(long, default_value = "sim_dagger")]
+    name: String,
+    /// The cell the model drives in, and the expert's speed and rate (A–E or a grid name).
+    #[arg(long, default_value = "A")]
+    cell: String,
+    /// Expert drives per world.
+    #[arg(long, default_value_t = 4)]
+    starts: usize,
+    /// The model's poses kept before each expert drive.
+    #[arg(long, default_value_t = 8)]
+    prefix: usize,
+    /// At most this many expert frames per drive.
+    #[arg(long, default_value_t = 120)]
+    frames: usize,
+    /// Only the first N worlds (all by default).
+    #[arg(long)]
+    worlds: Option<usize>,
+    #[arg(long, default_value_t = 0)]
+    seed: u64,
+    #[arg(long, default_value = "flex")]
+    backend: Backend,
 }
 
 #[derive(clap::Args)]
@@ -429,6 +473,22 @@ fn run(cli: Cli) -> Result<()> {
         .iter()
         .map(|c| Contender::checkpoint(c))
         .collect::<Result<_>>()?;
+    let ablated: Vec<Contender> = contenders
+        .iter()
+        .flat_map(|c| {
+            cli.ablate.iter().filter_map(move |&a| match &c.kind {
+                ContenderKind::Checkpoint(p) => Some(Contender {
+                    name: format!("{}+{}", c.name, a.name()),
+                    kind: ContenderKind::Ablated(p.clone(), a),
+                }),
+                _ => None,
+            })
+        })
+        .collect();
+    if !cli.ablate.is_empty() && ablated.is_empty() {
+        bail!("--ablate needs a --checkpoint to ablate");
+    }
+    contenders.extend(ablated);
     if cli.oracle {
         contenders.push(Contender {
             name: "oracle".into(),
@@ -560,6 +620,59 @@ fn run(cli: Cli) -> Result<()> {
     Ok(())
 }
 
+fn dagger(a: DaggerArgs) -> Result<()> {
+    use vista::eval::closed_loop::dagger::{collect, DaggerConfig};
+    let cell = Cell::grid()
+        .into_iter()
+        .find(|c| c.name == a.cell)
+        .with_context(|| format!("--cell {}: not a cell of the grid (A–E, v0.4f2, …)", a.cell))?;
+    let synth_seed = vista::data::synth::SynthArgs::new(&a.root, a.preset).seed;
+    let mut worlds = vista::data::synth::route_worlds(a.preset, synth_seed);
+    if let Some(n) = a.worlds {
+        worlds.truncate(n);
+    }
+    anyhow::ensure!(
+        !worlds.is_empty(),
+        "--preset {:?} has no route worlds",
+        a.preset
+    );
+    let cfg = DaggerConfig {
+        starts_per_world: a.starts,
+        prefix: a.prefix,
+        frames: a.frames,
+        drive: vista::sim::ScenarioConfig::default().drive,
+        jpeg_quality: 90,
+        seed: a.seed,
+    };
+    let device = a.backend.device().map_err(anyhow::Error::msg)?;
+    let opts = TrialOptions::default();
+    let start = std::time::Instant::now();
+    let report = collect(
+        &a.checkpoint,
+        &worlds,
+        &cell,
+        &opts,
+        &cfg,
+        &a.root,
+        &a.name,
+        &device,
+        &|l| eprintln!("{l}"),
+    )?;
+    println!(
+        "{} worlds (model: {} successes, {} collisions): {} trajectories, {} frames in {}/{} ({} starts skipped), {:.0} s",
+        report.worlds,
+        report.successes,
+        report.collisions,
+        report.trajectories,
+        report.frames,
+        a.root.display(),
+        a.name,
+        report.skipped,
+        start.elapsed().as_secs_f64()
+    );
+    Ok(())
+}
+
 fn pretrain_encoder(a: PretrainArgs) -> Result<()> {
     use vista::train::pretrain::{pretrain, save, PretrainConfig};
     let tc = vista::train::config::TrainConfig::from_file(&a.config)?;
@@ -620,6 +733,7 @@ fn main() -> ExitCode {
         Some(SimCmd::Map(a)) => write_map(a),
         Some(SimCmd::Robot(a)) => robot(*a),
         Some(SimCmd::PretrainEncoder(a)) => pretrain_encoder(a),
+        Some(SimCmd::Dagger(a)) => dagger(a),
         None => run(cli),
     };
     match result {

@@ -6,6 +6,8 @@
 use std::cmp::Ordering;
 use std::collections::BinaryHeap;
 
+use anyhow::Context as _;
+
 use super::render::Pose;
 use super::world::World;
 use crate::rng::SplitMix64;
@@ -607,19 +609,66 @@ pub fn drive_recovery(
             off *= 0.6;
         }
         let Some(start) = start else { continue };
-        let raw: Vec<(f64, f64)> = route[k..].iter().map(|q| (q.x, q.y)).collect();
-        // Resampled, not smoothed again: the recording already is the smoothed, cornered path,
-        // and smoothing it twice cuts corners closer to the walls.
-        let path = smooth_path(&raw, ds, 0);
-        let mut rec = Recorder::new(params, start, max_frames * SUB * 20, max_frames);
-        match rec.follow(world, &path, ds, rng) {
-            Ok(()) => return Ok(rec.frames),
+        match follow_from(world, params, ds, &route[k..], start, max_frames, rng) {
+            Ok(frames) => return Ok(frames),
             Err(e) => last_err = Some(e),
         }
     }
     Err(last_err
         .unwrap_or_else(|| anyhow::anyhow!("no clear start off the route"))
         .context("drive: no collision-free recovery drive in 12 attempts"))
+}
+
+/// The expert's way back from a pose a model drove to (DAgger): from rest at `start`, the same
+/// pure pursuit as [`drive_recovery`] onto `route[rejoin..]` and along it, at most `max_frames`
+/// frames. Errors (naming the pose) when the start is inside a wall or the way back collides.
+pub fn drive_back(
+    world: &World,
+    params: &DriveParams,
+    route: &[Pose],
+    rejoin: usize,
+    start: Pose,
+    max_frames: usize,
+    rng: &mut SplitMix64,
+) -> anyhow::Result<Vec<Pose>> {
+    params.validate()?;
+    anyhow::ensure!(
+        rejoin + 2 <= route.len(),
+        "drive: rejoin index {rejoin} leaves less than 2 poses of a {}-pose route",
+        route.len()
+    );
+    anyhow::ensure!(
+        world.clearance(start.x, start.y, 1.0) >= params.radius,
+        "drive: the start ({:.2}, {:.2}) is within the robot radius of a wall",
+        start.x,
+        start.y
+    );
+    let (ds, _) = smoothing(world, params);
+    follow_from(world, params, ds, &route[rejoin..], start, max_frames, rng).with_context(|| {
+        format!(
+            "drive: no collision-free way back from ({:.2}, {:.2}, {:.2} rad)",
+            start.x, start.y, start.yaw
+        )
+    })
+}
+
+/// Pure pursuit from `start` along the recorded `route` (resampled every `ds`, not smoothed
+/// again: the recording already is the smoothed, cornered path, and smoothing it twice cuts
+/// corners closer to the walls).
+fn follow_from(
+    world: &World,
+    params: &DriveParams,
+    ds: f64,
+    route: &[Pose],
+    start: Pose,
+    max_frames: usize,
+    rng: &mut SplitMix64,
+) -> anyhow::Result<Vec<Pose>> {
+    let raw: Vec<(f64, f64)> = route.iter().map(|q| (q.x, q.y)).collect();
+    let path = smooth_path(&raw, ds, 0);
+    let mut rec = Recorder::new(params, start, max_frames * SUB * 20, max_frames);
+    rec.follow(world, &path, ds, rng)?;
+    Ok(rec.frames)
 }
 
 /// Mean distance between consecutive recorded positions (metres per frame).

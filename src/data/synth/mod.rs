@@ -171,6 +171,20 @@ impl DatasetSpec {
     }
 }
 
+/// Every route world (scenario kind, world seed) a preset's datasets drive under the run's
+/// seed: the training worlds of the closed-loop benchmark, e.g. for DAgger drives.
+pub fn route_worlds(preset: Preset, seed: u64) -> Vec<(ScenarioKind, u64)> {
+    let (specs, _) = preset_specs(preset);
+    specs
+        .iter()
+        .filter(|s| matches!(s.worlds, Worlds::Routes(_)))
+        .flat_map(|s| {
+            (0..s.world_count())
+                .map(move |w| (DatasetSpec::route_kind(w), s.world_seed_of(seed, w)))
+        })
+        .collect()
+}
+
 /// The datasets of a preset (before command-line overrides) and its camera.
 pub fn preset_specs(preset: Preset) -> (Vec<DatasetSpec>, Camera) {
     let (traj, frames, cam) = match preset {

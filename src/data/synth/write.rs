@@ -91,23 +91,53 @@ pub fn write_data_config(root: &Path, datasets: &[DatasetConfig]) -> anyhow::Res
          # metric_waypoint_spacing is the measured mean metres per frame at processed_rate_hz.\n",
     );
     for d in datasets {
-        s.push_str(&format!(
-            "\n[datasets.{n}]\n\
-             data_folder = \"{n}\"\n\
-             split_folder = \"data_splits/{n}\"\n\
-             processed_rate_hz = {rate:?}\n\
-             min_rate_hz = {min:?}\n\
-             metric_waypoint_spacing = {sp:?}\n\
-             end_slack = 0\n\
-             image_kind = \"rgb\"\n",
-            n = d.name,
-            rate = d.processed_rate_hz,
-            min = d.min_rate_hz,
-            sp = (d.metric_waypoint_spacing * 1000.0).round() / 1000.0,
-        ));
+        s.push_str(&section(d));
     }
     let path = root.join("data_config.toml");
     fs::write(&path, s).with_context(|| format!("writing {}", path.display()))
+}
+
+/// Adds one dataset to `root`'s `data_config.toml` (created if missing), so data written
+/// later (DAgger drives) trains beside the datasets already there. Refuses a name the file
+/// already has.
+pub fn add_to_data_config(root: &Path, d: &DatasetConfig) -> anyhow::Result<()> {
+    let path = root.join("data_config.toml");
+    let mut text = match fs::read_to_string(&path) {
+        Ok(t) => t,
+        Err(e) if e.kind() == std::io::ErrorKind::NotFound => String::new(),
+        Err(e) => return Err(e).with_context(|| format!("reading {}", path.display())),
+    };
+    let table: toml::Table =
+        toml::from_str(&text).with_context(|| format!("parsing {}", path.display()))?;
+    let taken = table
+        .get("datasets")
+        .and_then(|v| v.as_table())
+        .is_some_and(|t| t.contains_key(&d.name));
+    anyhow::ensure!(
+        !taken,
+        "{}: dataset {:?} is already listed",
+        path.display(),
+        d.name
+    );
+    text.push_str(&section(d));
+    fs::write(&path, text).with_context(|| format!("writing {}", path.display()))
+}
+
+fn section(d: &DatasetConfig) -> String {
+    format!(
+        "\n[datasets.{n}]\n\
+         data_folder = \"{n}\"\n\
+         split_folder = \"data_splits/{n}\"\n\
+         processed_rate_hz = {rate:?}\n\
+         min_rate_hz = {min:?}\n\
+         metric_waypoint_spacing = {sp:?}\n\
+         end_slack = 0\n\
+         image_kind = \"rgb\"\n",
+        n = d.name,
+        rate = d.processed_rate_hz,
+        min = d.min_rate_hz,
+        sp = (d.metric_waypoint_spacing * 1000.0).round() / 1000.0,
+    )
 }
 
 #[cfg(test)]
@@ -143,5 +173,33 @@ mod tests {
         assert_eq!(t["metric_waypoint_spacing"].as_float(), Some(0.112));
         assert_eq!(t["end_slack"].as_integer(), Some(0));
         assert_eq!(t.as_table().unwrap().len(), 7);
+    }
+
+    #[test]
+    fn a_dataset_is_added_once() {
+        let dir = tempfile::tempdir().unwrap();
+        let d = |name: &str| DatasetConfig {
+            name: name.into(),
+            processed_rate_hz: 4.0,
+            min_rate_hz: 2.0,
+            metric_waypoint_spacing: 0.1,
+        };
+        // Into a missing file, then beside what `write_data_config` wrote.
+        add_to_data_config(dir.path(), &d("a")).unwrap();
+        let other = tempfile::tempdir().unwrap();
+        write_data_config(other.path(), &[d("a")]).unwrap();
+        add_to_data_config(other.path(), &d("b")).unwrap();
+        let text = fs::read_to_string(other.path().join("data_config.toml")).unwrap();
+        let v: toml::Value = toml::from_str(&text).unwrap();
+        assert_eq!(v["datasets"].as_table().unwrap().len(), 2);
+        assert_eq!(v["datasets"]["b"]["data_folder"].as_str(), Some("b"));
+        let err = add_to_data_config(other.path(), &d("b"))
+            .unwrap_err()
+            .to_string();
+        assert!(err.contains("\"b\" is already listed"), "{err}");
+        assert_eq!(
+            fs::read_to_string(other.path().join("data_config.toml")).unwrap(),
+            text
+        );
     }
 }

@@ -7,6 +7,7 @@ use anyhow::{bail, Context as _, Result};
 use burn::tensor::Device;
 use serde::Serialize;
 
+use super::ablation::{Ablated, Ablation};
 use super::metrics::CellSummary;
 use super::oracle::RoutePredictor;
 use super::{run_cells, Cell, SimMap, TrialOptions, TrialResult};
@@ -23,6 +24,8 @@ pub enum ContenderKind {
     Oracle,
     /// The ground-truth route at `factor` × the deploy step (the misjudged-step failure).
     Misjudged(f64),
+    /// A checkpoint with half of its answer from the ground truth ([`Ablation`]).
+    Ablated(PathBuf, Ablation),
 }
 
 #[derive(Debug, Clone, PartialEq)]
@@ -92,18 +95,36 @@ pub fn run_contender(
         )
     };
     let results = match &contender.kind {
-        ContenderKind::Checkpoint(path) => {
+        ContenderKind::Checkpoint(path) | ContenderKind::Ablated(path, _) => {
             let (model, cfg, frames) = load_checkpoint(path, device)?;
+            let horizon = model.horizon();
             let images = map.topomap()?.load_images(&frames)?;
             let mut predictor =
                 VistaPredictor::new(model, &cfg, images, device.clone())?.with_int8(opts.int8);
             predictor.precompute_map()?;
-            let mut nav = Navigator::new(predictor, first.nav_config(&opts.nav))?;
             let opts = TrialOptions {
                 frames,
                 ..opts.clone()
             };
-            run_cells(&mut nav, scenario, map, cells, trials, &opts, on_trial)
+            let nav_cfg = first.nav_config(&opts.nav);
+            match &contender.kind {
+                ContenderKind::Ablated(_, part) => {
+                    let oracle = RoutePredictor::oracle(
+                        scenario.reference(),
+                        scenario.world.clone(),
+                        map.node_positions(),
+                        opts.robot.radius,
+                        ORACLE_CONTEXT,
+                        horizon,
+                    )?;
+                    let mut nav = Navigator::new(Ablated::new(predictor, oracle, *part)?, nav_cfg)?;
+                    run_cells(&mut nav, scenario, map, cells, trials, &opts, on_trial)
+                }
+                _ => {
+                    let mut nav = Navigator::new(predictor, nav_cfg)?;
+                    run_cells(&mut nav, scenario, map, cells, trials, &opts, on_trial)
+                }
+            }
         }
         ContenderKind::Oracle => {
             let mut nav = Navigator::new(ground_truth(1.0)?, first.nav_config(&opts.nav))?;

@@ -9,13 +9,17 @@
 //! - [`map`]: the topological map, built as a user builds one (one recorded drive, a node every
 //!   0.5 m, written by `nav::topomap::build_topomap` like `vista-navigate --topomap-from`);
 //! - [`oracle`]: predictors that read the simulator's ground truth, to check the harness;
+//! - [`ablation`]: a model with its distances or its waypoints from the ground truth;
+//! - [`dagger`]: the expert's drives from the states a model drove into, as training data;
 //! - [`metrics`]: outcomes, path length and PTN, and the text tables;
 //! - [`figure`]: the trajectory figure;
 //! - [`bench`]: contenders × cells × trials, as `vista-sim` runs them.
 //!
 //! `eval` joins `sim` (which knows no model) and `nav` (which knows no simulator).
 
+pub mod ablation;
 pub mod bench;
+pub mod dagger;
 pub mod figure;
 pub mod map;
 pub mod metrics;
