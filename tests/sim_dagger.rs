@@ -25,6 +25,7 @@ fn dagger_drives_are_a_dataset_that_returns_to_the_route() {
     assert!(worlds[0].1 >= 1_000_000, "a training seed: {worlds:?}");
     let cfg = DaggerConfig {
         starts_per_world: 3,
+        tail_ticks: None,
         prefix: 8,
         frames: 60,
         drive: ScenarioConfig::default().drive,
@@ -55,6 +56,7 @@ fn dagger_drives_are_a_dataset_that_returns_to_the_route() {
 
     let scenario = Scenario::new(worlds[0].0, worlds[0].1).unwrap();
     let mut frames = 0;
+    let mut moving_on = 0;
     for t in 0..report.trajectories {
         let traj = Trajectory::load(&root.path().join(format!("sim_dagger/traj_{t:04}"))).unwrap();
         frames += traj.len();
@@ -64,6 +66,14 @@ fn dagger_drives_are_a_dataset_that_returns_to_the_route() {
             // At most v_max / f_ctrl = 0.1 m per frame: the model's prefix runs on into the
             // expert without a jump.
             assert!(step < 0.11, "traj {t}: step of {step:.3} m");
+        }
+        // The expert goes on at the model's speed instead of starting from rest.
+        let step = |i: usize| {
+            let (a, b) = (traj.positions[i], traj.positions[i + 1]);
+            ((b[0] - a[0]).powi(2) + (b[1] - a[1]).powi(2)).sqrt()
+        };
+        if step(cfg.prefix) > 0.6 * step(cfg.prefix - 1) {
+            moving_on += 1;
         }
         for p in &traj.positions[cfg.prefix..] {
             assert!(
@@ -80,6 +90,10 @@ fn dagger_drives_are_a_dataset_that_returns_to_the_route() {
         assert!(off < 0.1, "traj {t} ends {off:.2} m off the route");
     }
     assert_eq!(frames, report.frames);
+    assert!(
+        moving_on >= report.trajectories / 2,
+        "{moving_on} of {report:?}"
+    );
 
     let data = DataConfig::from_file(&root.path().join("data_config.toml")).unwrap();
     let ds = data.dataset("sim_dagger").unwrap();

@@ -146,6 +146,9 @@ struct DaggerArgs {
     /// The model's poses kept before each expert drive.
     #[arg(long, default_value_t = 8)]
     prefix: usize,
+    /// Start only in the last T ticks of trials that failed (none from successes).
+    #[arg(long)]
+    tail_ticks: Option<usize>,
     /// At most this many expert frames per drive.
     #[arg(long, default_value_t = 120)]
     frames: usize,
@@ -638,6 +641,7 @@ fn dagger(a: DaggerArgs) -> Result<()> {
     );
     let cfg = DaggerConfig {
         starts_per_world: a.starts,
+        tail_ticks: a.tail_ticks,
         prefix: a.prefix,
         frames: a.frames,
         drive: vista::sim::ScenarioConfig::default().drive,

@@ -609,7 +609,15 @@ pub fn drive_recovery(
             off *= 0.6;
         }
         let Some(start) = start else { continue };
-        match follow_from(world, params, ds, &route[k..], start, max_frames, rng) {
+        match follow_from(
+            world,
+            params,
+            ds,
+            &route[k..],
+            (start, 0.0),
+            max_frames,
+            rng,
+        ) {
             Ok(frames) => return Ok(frames),
             Err(e) => last_err = Some(e),
         }
@@ -619,15 +627,19 @@ pub fn drive_recovery(
         .context("drive: no collision-free recovery drive in 12 attempts"))
 }
 
-/// The expert's way back from a pose a model drove to (DAgger): from rest at `start`, the same
-/// pure pursuit as [`drive_recovery`] onto `route[rejoin..]` and along it, at most `max_frames`
-/// frames. Errors (naming the pose) when the start is inside a wall or the way back collides.
+/// The expert's way back from a pose a model drove to (DAgger): from `start`, moving at
+/// `speed` m/s as the model was (a start from rest would teach that a robot at rest turns
+/// sharply, which is what a deployed robot is at its first step), the same pure pursuit as
+/// [`drive_recovery`] onto `route[rejoin..]` and along it, at most `max_frames` frames. Errors
+/// (naming the pose) when the start is inside a wall or the way back collides.
+#[allow(clippy::too_many_arguments)]
 pub fn drive_back(
     world: &World,
     params: &DriveParams,
     route: &[Pose],
     rejoin: usize,
     start: Pose,
+    speed: f64,
     max_frames: usize,
     rng: &mut SplitMix64,
 ) -> anyhow::Result<Vec<Pose>> {
@@ -644,7 +656,9 @@ pub fn drive_back(
         start.y
     );
     let (ds, _) = smoothing(world, params);
-    follow_from(world, params, ds, &route[rejoin..], start, max_frames, rng).with_context(|| {
+    let speed = speed.clamp(0.0, params.speed * (1.0 + params.speed_jitter));
+    let from = (start, speed);
+    follow_from(world, params, ds, &route[rejoin..], from, max_frames, rng).with_context(|| {
         format!(
             "drive: no collision-free way back from ({:.2}, {:.2}, {:.2} rad)",
             start.x, start.y, start.yaw
@@ -652,21 +666,22 @@ pub fn drive_back(
     })
 }
 
-/// Pure pursuit from `start` along the recorded `route` (resampled every `ds`, not smoothed
-/// again: the recording already is the smoothed, cornered path, and smoothing it twice cuts
-/// corners closer to the walls).
+/// Pure pursuit from `start` (pose, speed) along the recorded `route` (resampled every `ds`,
+/// not smoothed again: the recording already is the smoothed, cornered path, and smoothing it
+/// twice cuts corners closer to the walls).
 fn follow_from(
     world: &World,
     params: &DriveParams,
     ds: f64,
     route: &[Pose],
-    start: Pose,
+    (start, speed): (Pose, f64),
     max_frames: usize,
     rng: &mut SplitMix64,
 ) -> anyhow::Result<Vec<Pose>> {
     let raw: Vec<(f64, f64)> = route.iter().map(|q| (q.x, q.y)).collect();
     let path = smooth_path(&raw, ds, 0);
     let mut rec = Recorder::new(params, start, max_frames * SUB * 20, max_frames);
+    rec.v = speed;
     rec.follow(world, &path, ds, rng)?;
     Ok(rec.frames)
 }

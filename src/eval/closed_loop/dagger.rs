@@ -7,7 +7,8 @@
 //!
 //! Here, per training route world: one closed-loop trial of the model (Algorithm 1, as
 //! `vista-sim` runs it); from a few of the poses it reached, the expert's way back onto the
-//! recorded route ([`drive_back`]) at the cell's speed and rate. Each drive is written in the GNM
+//! recorded route ([`drive_back`]) at the cell's speed and rate, starting at the speed the
+//! model had there. Each drive is written in the GNM
 //! layout as one trajectory: the model's last `prefix` poses, then the expert from that pose on,
 //! so the first samples with a full context see what the model saw on its way there, and the
 //! labels after it are the expert's. The world seeds are the training preset's, never an
@@ -33,6 +34,10 @@ use crate::sim::{mean_step, render, DriveParams, Pose, Scenario, ScenarioKind};
 pub struct DaggerConfig {
     /// Expert drives per world, from poses spread over the model's trial.
     pub starts_per_world: usize,
+    /// Only from the last this many ticks of a trial that failed (collision or incomplete),
+    /// and none from a success: the states where the model's own errors took it. None: spread
+    /// over every trial.
+    pub tail_ticks: Option<usize>,
     /// The model's own poses kept before each expert drive (the first context).
     pub prefix: usize,
     /// At most this many expert frames per drive.
@@ -123,20 +128,29 @@ pub fn collect(
             let mut rng = SplitMix64::derive(cfg.seed, &[seed]);
             let mut drives = vec![];
             let mut skipped = 0;
-            for i in start_ticks(path.len(), cfg.prefix, cfg.starts_per_world, &mut rng) {
+            let failed = trial.metrics.outcome != super::Outcome::Success;
+            let first = first_start_tick(path.len(), cfg.prefix, cfg.tail_ticks, failed);
+            for i in start_ticks(path.len(), first, cfg.starts_per_world, &mut rng) {
                 let start = path[i];
-                let rejoin = nearest(&scenario.recording, start);
+                // The model's speed over its last control period.
+                let speed =
+                    distance([start.x, start.y], [path[i - 1].x, path[i - 1].y]) * drive.rate_hz;
+                // Rejoin a little ahead of the nearest recorded pose, so that a robot past a
+                // bend is sent on along the route, not back to the bend.
+                let rejoin = (nearest(&scenario.recording, start) + REJOIN_AHEAD)
+                    .min(scenario.recording.len().saturating_sub(2));
                 match drive_back(
                     &scenario.world,
                     &drive,
                     &scenario.recording,
                     rejoin,
                     start,
+                    speed,
                     cfg.frames,
                     &mut rng,
                 ) {
                     Ok(expert) => {
-                        let mut poses = path[i - cfg.prefix..i].to_vec();
+                        let mut poses = path[i.saturating_sub(cfg.prefix)..i].to_vec();
                         poses.extend(expert);
                         drives.push(poses);
                     }
@@ -207,6 +221,10 @@ pub fn collect(
     })
 }
 
+/// Recorded poses past the nearest one where the expert rejoins (the recording runs at 4 Hz
+/// and 0.4 m/s by default: about 0.4 m).
+const REJOIN_AHEAD: usize = 4;
+
 struct WorldDrives {
     kind: ScenarioKind,
     seed: u64,
@@ -216,19 +234,30 @@ struct WorldDrives {
     skipped: usize,
 }
 
-/// Up to `n` distinct ticks in `prefix..len`, one drawn in each of `n` equal stretches, the
+/// The first tick a drive may start from in a trial of `len` ticks: after the prefix, and with
+/// `tail` ticks only in the last `tail` before [`start_ticks`]' end of a failed trial (`len`,
+/// i.e. none, for a success).
+pub fn first_start_tick(len: usize, prefix: usize, tail: Option<usize>, failed: bool) -> usize {
+    match tail {
+        None => prefix,
+        Some(_) if !failed => len,
+        Some(t) => prefix.max(len.saturating_sub(t + 2)),
+    }
+}
+
+/// Up to `n` distinct ticks in `first..len`, one drawn in each of `n` equal stretches, the
 /// last stretch ending 2 ticks before the end (the pose a collision ends at is against the
 /// wall; a second before it the expert can still turn away).
-pub fn start_ticks(len: usize, prefix: usize, n: usize, rng: &mut SplitMix64) -> Vec<usize> {
+pub fn start_ticks(len: usize, first: usize, n: usize, rng: &mut SplitMix64) -> Vec<usize> {
     let end = len.saturating_sub(2);
-    if end <= prefix {
+    if end <= first {
         return vec![];
     }
-    let span = end - prefix;
+    let span = end - first;
     let mut out: Vec<usize> = (0..n)
         .map(|j| {
-            let lo = prefix + span * j / n;
-            let hi = (prefix + span * (j + 1) / n).max(lo + 1);
+            let lo = first + span * j / n;
+            let hi = (first + span * (j + 1) / n).max(lo + 1);
             lo + rng.below((hi - lo) as u64) as usize
         })
         .collect();
@@ -261,5 +290,17 @@ mod tests {
         }
         assert!(start_ticks(9, 8, 4, &mut rng).is_empty());
         assert_eq!(start_ticks(11, 8, 4, &mut rng), vec![8]);
+        // Only the last 20 ticks before the end of a failed trial; nothing from a success.
+        assert_eq!(first_start_tick(100, 8, None, true), 8);
+        assert_eq!(first_start_tick(100, 8, Some(20), true), 78);
+        assert_eq!(first_start_tick(20, 8, Some(20), true), 8);
+        assert!(
+            start_ticks(100, first_start_tick(100, 8, Some(20), false), 4, &mut rng).is_empty()
+        );
+        let t = start_ticks(100, first_start_tick(100, 8, Some(20), true), 6, &mut rng);
+        assert!(
+            t.len() >= 4 && t.iter().all(|&i| (78..98).contains(&i)),
+            "{t:?}"
+        );
     }
 }
