@@ -11,6 +11,7 @@ use vista::data::synth::{route_worlds, Preset, SynthArgs};
 use vista::data::trajectory::Trajectory;
 use vista::eval::closed_loop::dagger::{collect, DaggerConfig};
 use vista::eval::closed_loop::{Cell, TrialOptions};
+use vista::geometry::distance;
 use vista::sim::{Scenario, ScenarioConfig, ScenarioKind};
 
 #[test]
@@ -62,16 +63,13 @@ fn dagger_drives_are_a_dataset_that_returns_to_the_route() {
         frames += traj.len();
         assert!(traj.len() > cfg.prefix + 10 && traj.len() <= cfg.prefix + cfg.frames);
         for w in traj.positions.windows(2) {
-            let step = ((w[1][0] - w[0][0]).powi(2) + (w[1][1] - w[0][1]).powi(2)).sqrt();
+            let step = distance(w[0], w[1]);
             // At most v_max / f_ctrl = 0.1 m per frame: the model's prefix runs on into the
             // expert without a jump.
             assert!(step < 0.11, "traj {t}: step of {step:.3} m");
         }
         // The expert goes on at the model's speed instead of starting from rest.
-        let step = |i: usize| {
-            let (a, b) = (traj.positions[i], traj.positions[i + 1]);
-            ((b[0] - a[0]).powi(2) + (b[1] - a[1]).powi(2)).sqrt()
-        };
+        let step = |i: usize| distance(traj.positions[i], traj.positions[i + 1]);
         if step(cfg.prefix) > 0.6 * step(cfg.prefix - 1) {
             moving_on += 1;
         }
@@ -85,7 +83,7 @@ fn dagger_drives_are_a_dataset_that_returns_to_the_route() {
         let off = scenario
             .recording
             .iter()
-            .map(|q| ((q.x - end[0]).powi(2) + (q.y - end[1]).powi(2)).sqrt())
+            .map(|q| distance([q.x, q.y], *end))
             .fold(f64::INFINITY, f64::min);
         assert!(off < 0.1, "traj {t} ends {off:.2} m off the route");
     }

@@ -83,14 +83,14 @@ pub fn run_contender(
     on_trial: impl FnMut(&TrialResult),
 ) -> Result<Vec<TrialResult>> {
     let first = cells.first().context("no cells to run")?;
-    let ground_truth = |factor: f64| {
+    let ground_truth = |factor: f64, horizon: usize| {
         RoutePredictor::misjudged(
             scenario.reference(),
             scenario.world.clone(),
             map.node_positions(),
             opts.robot.radius,
             ORACLE_CONTEXT,
-            ORACLE_HORIZON,
+            horizon,
             factor,
         )
     };
@@ -109,14 +109,7 @@ pub fn run_contender(
             let nav_cfg = first.nav_config(&opts.nav);
             match &contender.kind {
                 ContenderKind::Ablated(_, part) => {
-                    let oracle = RoutePredictor::oracle(
-                        scenario.reference(),
-                        scenario.world.clone(),
-                        map.node_positions(),
-                        opts.robot.radius,
-                        ORACLE_CONTEXT,
-                        horizon,
-                    )?;
+                    let oracle = ground_truth(1.0, horizon)?;
                     let mut nav = Navigator::new(Ablated::new(predictor, oracle, *part)?, nav_cfg)?;
                     run_cells(&mut nav, scenario, map, cells, trials, &opts, on_trial)
                 }
@@ -127,11 +120,17 @@ pub fn run_contender(
             }
         }
         ContenderKind::Oracle => {
-            let mut nav = Navigator::new(ground_truth(1.0)?, first.nav_config(&opts.nav))?;
+            let mut nav = Navigator::new(
+                ground_truth(1.0, ORACLE_HORIZON)?,
+                first.nav_config(&opts.nav),
+            )?;
             run_cells(&mut nav, scenario, map, cells, trials, opts, on_trial)
         }
         ContenderKind::Misjudged(f) => {
-            let mut nav = Navigator::new(ground_truth(*f)?, first.nav_config(&opts.nav))?;
+            let mut nav = Navigator::new(
+                ground_truth(*f, ORACLE_HORIZON)?,
+                first.nav_config(&opts.nav),
+            )?;
             run_cells(&mut nav, scenario, map, cells, trials, opts, on_trial)
         }
     };

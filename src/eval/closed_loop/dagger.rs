@@ -27,7 +27,7 @@ use crate::geometry::distance;
 use crate::nav::{Navigator, VistaPredictor};
 use crate::rng::SplitMix64;
 use crate::sim::drive::drive_back;
-use crate::sim::{mean_step, render, DriveParams, Pose, Scenario, ScenarioKind};
+use crate::sim::{mean_step, render, DriveParams, Pose, Scenario, ScenarioKind, World};
 
 /// How many drives, of what length, from which poses.
 #[derive(Debug, Clone)]
@@ -164,9 +164,8 @@ pub fn collect(
                 drives.len()
             ));
             Ok(WorldDrives {
-                kind,
-                seed,
-                success: trial.metrics.outcome == super::Outcome::Success,
+                world: scenario.world,
+                success: !failed,
                 collision: trial.metrics.outcome == super::Outcome::Collision,
                 drives,
                 skipped,
@@ -175,19 +174,19 @@ pub fn collect(
         .collect::<Result<_>>()?;
     let _ = std::fs::remove_dir_all(&maps);
 
-    let jobs: Vec<(String, ScenarioKind, u64, &Vec<Pose>)> = per_world
+    // (name, world, poses): the worlds built for the trials render their drives.
+    let jobs: Vec<(String, &World, &Vec<Pose>)> = per_world
         .iter()
-        .flat_map(|w| w.drives.iter().map(move |d| (w.kind, w.seed, d)))
+        .flat_map(|w| w.drives.iter().map(move |d| (&w.world, d)))
         .enumerate()
-        .map(|(t, (kind, seed, d))| (format!("traj_{t:04}"), kind, seed, d))
+        .map(|(t, (world, d))| (format!("traj_{t:04}"), world, d))
         .collect();
     let camera = opts.camera;
     let written: Vec<(f64, usize)> = jobs
         .par_iter()
-        .map(|(traj, kind, seed, poses)| -> Result<(f64, usize)> {
-            let world = Scenario::new(*kind, *seed)?.world;
+        .map(|(traj, world, poses)| -> Result<(f64, usize)> {
             write::write_trajectory(&out.join(traj), poses, cfg.jpeg_quality, |p| {
-                render(&world, p, &camera)
+                render(world, p, &camera)
             })?;
             let steps = poses.len() - 1;
             Ok((mean_step(poses) * steps as f64, steps))
@@ -226,8 +225,7 @@ pub fn collect(
 const REJOIN_AHEAD: usize = 4;
 
 struct WorldDrives {
-    kind: ScenarioKind,
-    seed: u64,
+    world: World,
     success: bool,
     collision: bool,
     drives: Vec<Vec<Pose>>,
