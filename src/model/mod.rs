@@ -7,6 +7,7 @@ pub mod decoder;
 pub mod dinov3;
 pub mod fused;
 pub mod fused_linear;
+pub mod goal_fusion;
 pub mod inference;
 pub mod int8;
 pub mod pretrained;

@@ -10,6 +10,7 @@ use serde::{Deserialize, Serialize};
 use super::action_history::ActionHistory;
 use super::decoder::{Decoder, DecoderConfig, Int8Decoder};
 use super::dinov3::{Dinov3, Dinov3Config};
+use super::goal_fusion::{self, GoalFusion};
 use super::projector::Projector;
 
 /// The input of each action-history token.
@@ -72,6 +73,15 @@ pub struct VistaConfig {
     /// a per-cell difference makes "the goal is nearer, or turned" a linear read-out. The
     /// paper's DINOv3 VISTA has no such tokens.
     pub goal_difference: bool,
+    /// true: a [`GoalFusion`] vector, made from learned 1-D scans of the current frame and
+    /// the goal and their correlation at each sideways shift, is added to both readout
+    /// tokens. With the oracle's distances the sim VISTA's own waypoints still collided in
+    /// every rooms trial: the decoder did not learn to find where the goal view lies in the
+    /// current one. Not in the paper.
+    pub goal_fusion: bool,
+    /// [`VistaConfig::goal_fusion`]'s widest sideways shift, in scan columns (16 over the
+    /// image's width).
+    pub goal_fusion_max_shift: usize,
 }
 
 impl Default for VistaConfig {
@@ -98,6 +108,8 @@ impl Default for VistaConfig {
             context_images: true,
             goal_head: false,
             goal_difference: false,
+            goal_fusion: false,
+            goal_fusion_max_shift: 5,
         }
     }
 }
@@ -158,6 +170,13 @@ impl VistaConfig {
         if self.context < 1 || self.horizon < 1 {
             return Err("context and horizon must be ≥ 1".into());
         }
+        if self.goal_fusion_max_shift >= goal_fusion::COLUMNS {
+            return Err(format!(
+                "goal_fusion_max_shift {} must be below the scan's {} columns",
+                self.goal_fusion_max_shift,
+                goal_fusion::COLUMNS
+            ));
+        }
         Ok(())
     }
 
@@ -181,7 +200,7 @@ impl VistaConfig {
         };
         let e = &self.encoder;
         let d = self.d_model;
-        let checks: [(&str, usize, Option<usize>); 14] = [
+        let checks: [(&str, usize, Option<usize>); 15] = [
             (
                 "encoder.hidden_size",
                 e.hidden_size,
@@ -244,6 +263,11 @@ impl VistaConfig {
                 self.goal_difference as usize,
                 Some(tensors.contains_key("goal_difference.weight") as usize),
             ),
+            (
+                "goal_fusion",
+                self.goal_fusion as usize,
+                Some(tensors.contains_key("goal_fusion.scan.weight") as usize),
+            ),
         ];
         let mut out: Vec<String> = checks
             .iter()
@@ -252,6 +276,18 @@ impl VistaConfig {
                 _ => None,
             })
             .collect();
+        if self.goal_fusion {
+            if let Some(n) = dim("goal_fusion.fc1.weight", 1) {
+                let got = goal_fusion::max_shift_of(n);
+                if got != Some(self.goal_fusion_max_shift) {
+                    out.push(format!(
+                        "goal_fusion_max_shift: config {}, tensors {}",
+                        self.goal_fusion_max_shift,
+                        got.map_or(format!("none ({n} inputs)"), |s| s.to_string())
+                    ));
+                }
+            }
+        }
         if self.use_action_history {
             if let Some(h) = dim("action_history.fc1.weight", 0) {
                 if h != self.action_hidden {
@@ -296,6 +332,10 @@ impl VistaConfig {
                 EmbeddingConfig::new(1, d)
                     .with_initializer(burn::nn::Initializer::Zeros)
                     .init(device)
+            }),
+            goal_fusion: self.goal_fusion.then(|| {
+                let (h, w) = self.token_grid();
+                GoalFusion::new(h * w, d, self.goal_fusion_max_shift, device)
             }),
             context: self.context,
             horizon: self.horizon,
@@ -345,6 +385,8 @@ pub struct Vista {
     pub goal_head: Option<Head>,
     /// [`VistaConfig::goal_difference`]: the difference tokens' embedding `[1, d]`.
     pub goal_difference: Option<Embedding>,
+    /// [`VistaConfig::goal_fusion`].
+    pub goal_fusion: Option<GoalFusion>,
     context: usize,
     horizon: usize,
     action_dim: usize,
@@ -535,6 +577,15 @@ impl Vista {
             let current = frames.clone().slice([0..b, f - 2..f - 1, 0..t, 0..d]);
             (goal - current).reshape([b, t, d]) + e.weight.val().unsqueeze::<3>()
         });
+        let fusion = self.goal_fusion.as_ref().map(|g| {
+            let frame = |i: usize| {
+                frames
+                    .clone()
+                    .slice([0..b, i..i + 1, 0..t, 0..d])
+                    .reshape([b, t, d])
+            };
+            g.forward(frame(f - 2), frame(f - 1))
+        });
         let img = (frames + img_temporal.reshape([1, f, 1, d])).reshape([b, f * t, d]);
         let mut seq = vec![img];
         let image_frames = f + difference.is_some() as usize;
@@ -555,7 +606,11 @@ impl Vista {
             let tok = mlp.forward(hist) + temporal.slice([0..nh, 0..d]).unsqueeze::<3>();
             seq.push(tok);
         }
-        seq.push(self.readout.weight.val().unsqueeze::<3>().expand([b, 2, d]));
+        let readout = self.readout.weight.val().unsqueeze::<3>().expand([b, 2, d]);
+        seq.push(match fusion {
+            Some(z) => readout + z.unsqueeze_dim::<3>(1),
+            None => readout,
+        });
         let x = Tensor::cat(seq, 1);
         let rope = self.decoder.image_rope(image_frames, grid, d, &device);
         let out = self.decoder.forward_tail(x, 2, &rope, int8);
@@ -950,6 +1005,50 @@ mod tests {
             let (a, b) = (run(&model), run(&plain));
             assert!(a[0].0.is_finite() && a[0].1.len() == 5);
             assert_ne!(a, b, "context_images {context_images}");
+        }
+    }
+
+    /// Goal fusion travels in the tensors (a config without it is named), and with the rest
+    /// of the weights the same it makes the output depend on the goal, with context images or
+    /// without.
+    #[test]
+    fn goal_fusion_reaches_the_readouts_and_is_exported() {
+        let device = Device::flex();
+        for context_images in [true, false] {
+            let base = VistaConfig {
+                dropout: 0.0,
+                context_images,
+                ..VistaConfig::tiny(32)
+            };
+            let with = VistaConfig {
+                goal_fusion: true,
+                ..base.clone()
+            };
+            let (model, plain, t) = with_and_without(&with, &base, "goal_fusion.", &device);
+            // The tiny model: one token per frame (32 px / 16 / 2) of width 32; [out, in].
+            assert_eq!(t["goal_fusion.scan.weight"].shape, [16 * 8, 32]);
+            assert_eq!(base.disagreements(&t), ["goal_fusion: config 0, tensors 1"]);
+            assert_eq!(with.disagreements(&t), Vec::<String>::new());
+            let wider = VistaConfig {
+                goal_fusion_max_shift: 8,
+                ..with.clone()
+            };
+            assert_eq!(
+                wider.disagreements(&t),
+                ["goal_fusion_max_shift: config 8, tensors 5"]
+            );
+            let obs = Tensor::<5>::ones([1, 5, 3, 32, 32], &device) * 0.3;
+            let history = Tensor::<3>::from_floats([[[1.0, 0.1, 1.0, 0.0]; 4]], &device);
+            let run = |m: &Vista, goal: f64| {
+                let goal = Tensor::<4>::ones([1, 3, 32, 32], &device) * goal;
+                m.forward(obs.clone(), goal, Some(history.clone()), 1.0)
+                    .to_rows()
+                    .unwrap()
+            };
+            let a = run(&model, -0.5);
+            assert!(a[0].0.is_finite() && a[0].1.len() == 5);
+            assert_ne!(a, run(&plain, -0.5), "context_images {context_images}");
+            assert_ne!(a, run(&model, 0.8), "the goal moves the output");
         }
     }
 

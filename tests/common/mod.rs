@@ -117,5 +117,7 @@ pub fn tiny_vista_config(use_action_history: bool) -> vista::model::vista::Vista
         context_images: true,
         goal_head: false,
         goal_difference: false,
+        goal_fusion: false,
+        goal_fusion_max_shift: 5,
     }
 }
