@@ -120,7 +120,7 @@ mod tests {
         let corr = correlations(column(6), column(8), max_shift);
         assert_eq!(corr.len(), 2 * max_shift + 1);
         for (i, c) in corr.iter().enumerate() {
-            let v = c.to_data().to_vec::<f32>().unwrap();
+            let v = c.to_data().try_to_vec::<f32>().unwrap();
             let shift = i as i64 - max_shift as i64;
             let n = (COLUMNS - shift.unsigned_abs() as usize) as f32;
             for (ch, x) in v.iter().enumerate() {
