@@ -970,6 +970,28 @@ mod tests {
         assert!(!old.goal_head, "old checkpoints read without a goal head");
     }
 
+    /// The tiny config without dropout, and the same with `option` set.
+    fn base_and(context_images: bool, option: fn(&mut VistaConfig)) -> (VistaConfig, VistaConfig) {
+        let base = VistaConfig {
+            dropout: 0.0,
+            context_images,
+            ..VistaConfig::tiny(32)
+        };
+        let mut with = base.clone();
+        option(&mut with);
+        (base, with)
+    }
+
+    /// The outputs for one sample of flat 32 × 32 frames: observations at 0.3, the goal at
+    /// `goal`, a straight history.
+    fn rows_for_goal(m: &Vista, goal: f64) -> Vec<RowOutput> {
+        let device = Device::flex();
+        let obs = Tensor::<5>::ones([1, 5, 3, 32, 32], &device) * 0.3;
+        let goal = Tensor::<4>::ones([1, 3, 32, 32], &device) * goal;
+        let history = Tensor::<3>::from_floats([[[1.0, 0.1, 1.0, 0.0]; 4]], &device);
+        m.forward(obs, goal, Some(history), 1.0).to_rows().unwrap()
+    }
+
     /// Difference tokens: their embedding starts at zero and travels in the tensors; with the
     /// rest of the weights the same, they make the output depend on how the goal differs from
     /// the current frame, with context images or without.
@@ -977,15 +999,7 @@ mod tests {
     fn goal_difference_tokens_are_attended_and_exported() {
         let device = Device::flex();
         for context_images in [true, false] {
-            let base = VistaConfig {
-                dropout: 0.0,
-                context_images,
-                ..VistaConfig::tiny(32)
-            };
-            let with = VistaConfig {
-                goal_difference: true,
-                ..base.clone()
-            };
+            let (base, with) = base_and(context_images, |c| c.goal_difference = true);
             let (model, plain, t) = with_and_without(&with, &base, "goal_difference.", &device);
             let e = &t["goal_difference.weight"];
             assert_eq!(e.shape, [1, 32]);
@@ -994,17 +1008,13 @@ mod tests {
                 base.disagreements(&t),
                 ["goal_difference: config 0, tensors 1"]
             );
-            let obs = Tensor::<5>::ones([1, 5, 3, 32, 32], &device) * 0.3;
-            let goal = Tensor::<4>::ones([1, 3, 32, 32], &device) * -0.5;
-            let history = Tensor::<3>::from_floats([[[1.0, 0.1, 1.0, 0.0]; 4]], &device);
-            let run = |m: &Vista| {
-                m.forward(obs.clone(), goal.clone(), Some(history.clone()), 1.0)
-                    .to_rows()
-                    .unwrap()
-            };
-            let (a, b) = (run(&model), run(&plain));
+            let a = rows_for_goal(&model, -0.5);
             assert!(a[0].0.is_finite() && a[0].1.len() == 5);
-            assert_ne!(a, b, "context_images {context_images}");
+            assert_ne!(
+                a,
+                rows_for_goal(&plain, -0.5),
+                "context_images {context_images}"
+            );
         }
     }
 
@@ -1015,15 +1025,7 @@ mod tests {
     fn goal_fusion_reaches_the_readouts_and_is_exported() {
         let device = Device::flex();
         for context_images in [true, false] {
-            let base = VistaConfig {
-                dropout: 0.0,
-                context_images,
-                ..VistaConfig::tiny(32)
-            };
-            let with = VistaConfig {
-                goal_fusion: true,
-                ..base.clone()
-            };
+            let (base, with) = base_and(context_images, |c| c.goal_fusion = true);
             let (model, plain, t) = with_and_without(&with, &base, "goal_fusion.", &device);
             // The tiny model: one token per frame (32 px / 16 / 2) of width 32; [out, in].
             assert_eq!(t["goal_fusion.scan.weight"].shape, [16 * 8, 32]);
@@ -1037,18 +1039,14 @@ mod tests {
                 wider.disagreements(&t),
                 ["goal_fusion_max_shift: config 8, tensors 5"]
             );
-            let obs = Tensor::<5>::ones([1, 5, 3, 32, 32], &device) * 0.3;
-            let history = Tensor::<3>::from_floats([[[1.0, 0.1, 1.0, 0.0]; 4]], &device);
-            let run = |m: &Vista, goal: f64| {
-                let goal = Tensor::<4>::ones([1, 3, 32, 32], &device) * goal;
-                m.forward(obs.clone(), goal, Some(history.clone()), 1.0)
-                    .to_rows()
-                    .unwrap()
-            };
-            let a = run(&model, -0.5);
+            let a = rows_for_goal(&model, -0.5);
             assert!(a[0].0.is_finite() && a[0].1.len() == 5);
-            assert_ne!(a, run(&plain, -0.5), "context_images {context_images}");
-            assert_ne!(a, run(&model, 0.8), "the goal moves the output");
+            assert_ne!(
+                a,
+                rows_for_goal(&plain, -0.5),
+                "context_images {context_images}"
+            );
+            assert_ne!(a, rows_for_goal(&model, 0.8), "the goal moves the output");
         }
     }
 
