@@ -570,22 +570,28 @@ impl Vista {
         };
         let (frames, f) = (frames.slice([0..b, first..f, 0..t, 0..d]), f - first);
         let img_temporal = temporal.clone().slice([first..first + f, 0..d]);
-        // Goal minus current frame, cell by cell (the goal is the last frame, the current
-        // observation the one before it).
-        let difference = self.goal_difference.as_ref().map(|e| {
-            let goal = frames.clone().slice([0..b, f - 1..f, 0..t, 0..d]);
-            let current = frames.clone().slice([0..b, f - 2..f - 1, 0..t, 0..d]);
-            (goal - current).reshape([b, t, d]) + e.weight.val().unsqueeze::<3>()
-        });
-        let fusion = self.goal_fusion.as_ref().map(|g| {
+        // The current observation and the goal, `[B, T, d]` each (the goal is the last frame,
+        // the current observation the one before it), for the options that compare them.
+        let pair = (self.goal_difference.is_some() || self.goal_fusion.is_some()).then(|| {
             let frame = |i: usize| {
                 frames
                     .clone()
                     .slice([0..b, i..i + 1, 0..t, 0..d])
                     .reshape([b, t, d])
             };
-            g.forward(frame(f - 2), frame(f - 1))
+            (frame(f - 2), frame(f - 1))
         });
+        // Goal minus current frame, cell by cell.
+        let difference = self
+            .goal_difference
+            .as_ref()
+            .zip(pair.clone())
+            .map(|(e, (current, goal))| goal - current + e.weight.val().unsqueeze::<3>());
+        let fusion = self
+            .goal_fusion
+            .as_ref()
+            .zip(pair)
+            .map(|(g, (current, goal))| g.forward(current, goal));
         let img = (frames + img_temporal.reshape([1, f, 1, d])).reshape([b, f * t, d]);
         let mut seq = vec![img];
         let image_frames = f + difference.is_some() as usize;

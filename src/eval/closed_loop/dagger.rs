@@ -132,9 +132,11 @@ pub fn collect(
             let first = first_start_tick(path.len(), cfg.prefix, cfg.tail_ticks, failed);
             for i in start_ticks(path.len(), first, cfg.starts_per_world, &mut rng) {
                 let start = path[i];
-                // The model's speed over its last control period.
-                let speed =
-                    distance([start.x, start.y], [path[i - 1].x, path[i - 1].y]) * drive.rate_hz;
+                // The model's speed over its last control period (at rest at tick 0, which
+                // only a prefix of 0 offers).
+                let speed = i.checked_sub(1).map_or(0.0, |j| {
+                    distance([start.x, start.y], [path[j].x, path[j].y]) * drive.rate_hz
+                });
                 // Rejoin a little ahead of the nearest recorded pose, so that a robot past a
                 // bend is sent on along the route, not back to the bend.
                 let rejoin = (nearest(&scenario.recording, start) + REJOIN_AHEAD)
