@@ -99,3 +99,27 @@ fn a_goal_weight_needs_the_goal_head_and_is_rejected_by_name_when_bad() {
     let c = TrainConfig::from_file(&p).unwrap();
     assert!(c.model.goal_head && c.loss.goal_weight == 2.0);
 }
+
+#[test]
+fn a_synthetic_field_of_view_outside_5_to_170_degrees_is_rejected_by_name() {
+    let dir = tempfile::tempdir().unwrap();
+    for text in [
+        "[data]\nsynth_hfov_deg = 180.0\n",
+        "[data]\nsynth_hfov_deg = 1.0\n",
+        "[data]\nsynth_hfov_deg = nan\n",
+    ] {
+        let p = dir.path().join("bad.toml");
+        std::fs::write(&p, text).unwrap();
+        let err = format!("{:#}", TrainConfig::from_file(&p).unwrap_err());
+        assert!(
+            err.contains("data.synth_hfov_deg") && err.contains("bad.toml"),
+            "{err}"
+        );
+    }
+    let p = dir.path().join("ok.toml");
+    std::fs::write(&p, "[data]\nsynth_hfov_deg = 120.0\n").unwrap();
+    assert_eq!(
+        TrainConfig::from_file(&p).unwrap().data.synth_hfov_deg,
+        Some(120.0)
+    );
+}

@@ -19,7 +19,8 @@ use indicatif::{ProgressBar, ProgressStyle};
 use vista::backend::Backend;
 use vista::eval::closed_loop::ablation::Ablation;
 use vista::eval::closed_loop::bench::{
-    run_contender, Contender, ContenderKind, ContenderRun, ScenarioReport,
+    camera_hfov_deg, run_contender, trained_hfov_deg, Contender, ContenderKind, ContenderRun,
+    ScenarioReport, DEFAULT_HFOV_DEG,
 };
 use vista::eval::closed_loop::figure::{write_figure, Series};
 use vista::eval::closed_loop::{build_map, Cell, TrialOptions};
@@ -80,6 +81,10 @@ struct Cli {
     width: u32,
     #[arg(long, default_value_t = 120)]
     height: u32,
+    /// Camera horizontal field of view, degrees; default the one the checkpoints were trained
+    /// on (`data.synth_hfov_deg` in their training config), else 90.
+    #[arg(long)]
+    hfov_deg: Option<f64>,
     /// A map node every M metres of the recorded drive.
     #[arg(long, default_value_t = 0.5)]
     every_meters: f64,
@@ -208,6 +213,9 @@ struct MapArgs {
     width: u32,
     #[arg(long, default_value_t = 120)]
     height: u32,
+    /// Camera horizontal field of view, degrees (the model's training camera).
+    #[arg(long, default_value_t = DEFAULT_HFOV_DEG)]
+    hfov_deg: f64,
 }
 
 #[derive(clap::Args)]
@@ -231,6 +239,9 @@ struct RobotArgs {
     width: u32,
     #[arg(long, default_value_t = 120)]
     height: u32,
+    /// Camera horizontal field of view, degrees (the model's training camera).
+    #[arg(long, default_value_t = DEFAULT_HFOV_DEG)]
+    hfov_deg: f64,
     /// JPEG quality of a compressed camera.
     #[arg(long, default_value_t = 90)]
     jpeg_quality: u8,
@@ -286,7 +297,7 @@ fn write_map(a: MapArgs) -> Result<()> {
     let camera = Camera {
         width: a.width,
         height: a.height,
-        ..Camera::demo()
+        hfov: a.hfov_deg.to_radians(),
     };
     let map = build_map(&scenario, &camera, &a.out, a.every_meters, 90)?;
     println!(
@@ -335,7 +346,7 @@ fn robot(a: RobotArgs) -> Result<()> {
         camera: Camera {
             width: a.width,
             height: a.height,
-            ..Camera::demo()
+            hfov: a.hfov_deg.to_radians(),
         },
         camera_kind: t.camera_kind,
         jpeg_quality: a.jpeg_quality,
@@ -433,7 +444,7 @@ fn scenarios(cli: &Cli) -> Result<Vec<ScenarioKind>> {
     Ok(out)
 }
 
-fn options(cli: &Cli) -> Result<TrialOptions> {
+fn options(cli: &Cli, hfov_deg: f64) -> Result<TrialOptions> {
     let nav = match &cli.nav_config {
         Some(p) => {
             let text =
@@ -458,7 +469,7 @@ fn options(cli: &Cli) -> Result<TrialOptions> {
         camera: Camera {
             width: cli.width,
             height: cli.height,
-            ..Camera::demo()
+            hfov: hfov_deg.to_radians(),
         },
         jpeg_quality: (!cli.raw_frames).then_some(90),
         success_radius_m: cli.success_radius,
@@ -517,7 +528,7 @@ fn run(cli: Cli) -> Result<()> {
     }
     let cells = cells(&cli)?;
     let kinds = scenarios(&cli)?;
-    let opts = options(&cli)?;
+    let opts = options(&cli, camera_hfov_deg(&contenders, cli.hfov_deg)?)?;
     let device = cli.backend.device().map_err(anyhow::Error::msg)?;
     std::fs::create_dir_all(&cli.out).with_context(|| format!("creating {}", cli.out.display()))?;
 
@@ -649,7 +660,11 @@ fn dagger(a: DaggerArgs) -> Result<()> {
         seed: a.seed,
     };
     let device = a.backend.device().map_err(anyhow::Error::msg)?;
-    let opts = TrialOptions::default();
+    // The model's own camera, which the dataset's frames keep.
+    let mut opts = TrialOptions::default();
+    opts.camera.hfov = trained_hfov_deg(&a.checkpoint)?
+        .unwrap_or(DEFAULT_HFOV_DEG)
+        .to_radians();
     let start = std::time::Instant::now();
     let report = collect(
         &a.checkpoint,
@@ -704,7 +719,10 @@ fn pretrain_encoder(a: PretrainArgs) -> Result<()> {
         colour_weight: a.colour_weight,
         seed: a.seed,
     };
-    let (_, cam) = vista::data::synth::preset_specs(preset);
+    let (_, mut cam) = vista::data::synth::preset_specs(preset);
+    if let Some(deg) = tc.data.synth_hfov_deg {
+        cam.hfov = deg.to_radians();
+    }
     let worlds = vista::data::synth::preset_worlds(preset, synth_seed)?;
     let device = a.backend.device().map_err(anyhow::Error::msg)?;
     let (encoder, report) = pretrain(&cfg, &worlds, &cam, &device, &mut |l| println!("{l}"))?;

@@ -99,7 +99,10 @@ fn run(args: Args) -> anyhow::Result<()> {
         );
         let preset = <vista::data::synth::Preset as clap::ValueEnum>::from_str(preset, true)
             .map_err(|e| anyhow::anyhow!("data.synth_preset: {e}"))?;
-        let report = vista::data::synth::run(&vista::data::synth::SynthArgs::new(&root, preset))?;
+        let report = vista::data::synth::run(&vista::data::synth::SynthArgs {
+            hfov_deg: cfg.data.synth_hfov_deg,
+            ..vista::data::synth::SynthArgs::new(&root, preset)
+        })?;
         println!("{report}");
     }
     let data = DataConfig::from_file(&data_path)?;

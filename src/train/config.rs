@@ -40,6 +40,10 @@ pub struct DataSection {
     pub config: Option<PathBuf>,
     /// Generate the synthetic world (this preset) into `root` when it holds no data config.
     pub synth_preset: Option<String>,
+    /// The synthetic camera's horizontal field of view in degrees, overriding the preset's
+    /// (90°). It is part of the training config saved in every checkpoint, which is how
+    /// `vista-sim` renders the camera the model was trained on.
+    pub synth_hfov_deg: Option<f64>,
     pub sample: SampleConfig,
     pub loader: LoaderConfig,
 }
@@ -117,6 +121,7 @@ impl Default for DataSection {
             root: PathBuf::from("datasets/gnm"),
             config: None,
             synth_preset: None,
+            synth_hfov_deg: None,
             sample: SampleConfig::default(),
             loader: LoaderConfig::default(),
         }
@@ -170,6 +175,13 @@ impl TrainConfig {
 
     pub fn validate(&self) -> Result<(), String> {
         self.model.validate()?;
+        if let Some(h) = self.data.synth_hfov_deg {
+            if !(h.is_finite() && (5.0..170.0).contains(&h)) {
+                return Err(format!(
+                    "data.synth_hfov_deg must be in [5, 170) degrees, got {h}"
+                ));
+            }
+        }
         let t = &self.train;
         if t.micro_batch_size == 0 || t.batch_size == 0 {
             return Err("train.batch_size and train.micro_batch_size must be ≥ 1".into());

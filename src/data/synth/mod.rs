@@ -81,6 +81,9 @@ pub struct SynthArgs {
     pub width: Option<u32>,
     #[arg(long)]
     pub height: Option<u32>,
+    /// Horizontal field of view in degrees (overrides the preset's camera).
+    #[arg(long)]
+    pub hfov_deg: Option<f64>,
     #[arg(long, default_value_t = 90)]
     pub jpeg_quality: u8,
     /// Replace existing synthetic dataset folders, their splits and `data_config.toml`.
@@ -100,6 +103,7 @@ impl SynthArgs {
             worlds: None,
             width: None,
             height: None,
+            hfov_deg: None,
             jpeg_quality: 90,
             overwrite: false,
         }
@@ -538,6 +542,9 @@ fn resolve_args(args: &SynthArgs) -> anyhow::Result<(Vec<DatasetSpec>, Camera)> 
     }
     cam.width = args.width.unwrap_or(cam.width);
     cam.height = args.height.unwrap_or(cam.height);
+    if let Some(deg) = args.hfov_deg {
+        cam.hfov = deg.to_radians();
+    }
     cam.validate()?;
     anyhow::ensure!(
         (1..=100).contains(&args.jpeg_quality),

@@ -1,7 +1,7 @@
 //! The benchmark `vista-sim` runs: every contender (checkpoints, and optionally the ground-truth
 //! predictors) over a scenario's cells and trials, summarized per cell.
 
-use std::path::PathBuf;
+use std::path::{Path, PathBuf};
 
 use anyhow::{bail, Context as _, Result};
 use burn::tensor::Device;
@@ -64,6 +64,61 @@ impl Contender {
         })
     }
 }
+
+/// The camera field of view a checkpoint was trained on, in degrees: `data.synth_hfov_deg` of
+/// the training config its metadata carries. `None` when the file records no training config
+/// or the config kept the preset's camera.
+pub fn trained_hfov_deg(path: &Path) -> Result<Option<f64>> {
+    let bytes = std::fs::read(path).with_context(|| format!("reading {}", path.display()))?;
+    let (_, header) = safetensors::SafeTensors::read_metadata(&bytes)
+        .map_err(|e| anyhow::anyhow!("{}: {e}", path.display()))?;
+    let Some(text) = header
+        .metadata()
+        .as_ref()
+        .and_then(|m| m.get(crate::train::checkpoint::META_TRAIN_CONFIG))
+    else {
+        return Ok(None);
+    };
+    let config: toml::Value = toml::from_str(text)
+        .with_context(|| format!("{}: the training config in its metadata", path.display()))?;
+    match config.get("data").and_then(|d| d.get("synth_hfov_deg")) {
+        None => Ok(None),
+        Some(v) => v.as_float().map(Some).with_context(|| {
+            format!(
+                "{}: data.synth_hfov_deg in its training config is not a number",
+                path.display()
+            )
+        }),
+    }
+}
+
+/// The camera every contender sees, in degrees: `flag` when given, else the one field of view
+/// the checkpoints were trained on (an error when they disagree), else the preset's 90°.
+pub fn camera_hfov_deg(contenders: &[Contender], flag: Option<f64>) -> Result<f64> {
+    if let Some(deg) = flag {
+        return Ok(deg);
+    }
+    let mut found: Option<(f64, &Path)> = None;
+    for c in contenders {
+        let (ContenderKind::Checkpoint(p) | ContenderKind::Ablated(p, _)) = &c.kind else {
+            continue;
+        };
+        let deg = trained_hfov_deg(p)?.unwrap_or(DEFAULT_HFOV_DEG);
+        match found {
+            Some((d, q)) if d != deg => bail!(
+                "{} was trained with a {d}° camera and {} with {deg}°: drive them in separate \
+                 runs, or pass --hfov-deg",
+                q.display(),
+                p.display()
+            ),
+            _ => found = Some((deg, p)),
+        }
+    }
+    Ok(found.map_or(DEFAULT_HFOV_DEG, |(d, _)| d))
+}
+
+/// The synthetic presets' horizontal field of view (`sim::Camera::demo`).
+pub const DEFAULT_HFOV_DEG: f64 = 90.0;
 
 /// The ground-truth predictor's context and horizon: the paper model's k = 5, ℓ = 5.
 const ORACLE_CONTEXT: usize = 5;
@@ -197,5 +252,87 @@ impl ScenarioReport {
     /// The text tables (see [`super::metrics::tables`]).
     pub fn tables(&self) -> String {
         super::metrics::tables(&self.scenario, &self.summaries)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use std::collections::BTreeMap;
+
+    use super::*;
+    use crate::model::weights::{write_safetensors, Metadata, Precision};
+    use crate::train::checkpoint::META_TRAIN_CONFIG;
+
+    /// A weightless checkpoint whose metadata holds `train_config` (none when `None`).
+    fn file(dir: &Path, name: &str, train_config: Option<&str>) -> PathBuf {
+        let path = dir.join(name);
+        let mut meta = Metadata::new();
+        if let Some(t) = train_config {
+            meta.insert(META_TRAIN_CONFIG.into(), t.into());
+        }
+        write_safetensors(&path, &BTreeMap::new(), &meta, Precision::F32).unwrap();
+        path
+    }
+
+    fn contender(path: &Path) -> Contender {
+        Contender {
+            name: "m".into(),
+            kind: ContenderKind::Checkpoint(path.to_path_buf()),
+        }
+    }
+
+    #[test]
+    fn the_trained_field_of_view_is_read_from_the_training_config() {
+        let dir = tempfile::tempdir().unwrap();
+        let wide = file(
+            dir.path(),
+            "wide.safetensors",
+            Some("run_name = \"x\"\n[data]\nsynth_hfov_deg = 120.0\n"),
+        );
+        let plain = file(
+            dir.path(),
+            "plain.safetensors",
+            Some("[data]\nroot = \"d\"\n"),
+        );
+        let bare = file(dir.path(), "bare.safetensors", None);
+        let bad = file(
+            dir.path(),
+            "bad.safetensors",
+            Some("[data]\nsynth_hfov_deg = \"wide\"\n"),
+        );
+        assert_eq!(trained_hfov_deg(&wide).unwrap(), Some(120.0));
+        assert_eq!(trained_hfov_deg(&plain).unwrap(), None);
+        assert_eq!(trained_hfov_deg(&bare).unwrap(), None);
+        let e = format!("{:#}", trained_hfov_deg(&bad).unwrap_err());
+        assert!(
+            e.contains("bad.safetensors") && e.contains("synth_hfov_deg"),
+            "{e}"
+        );
+
+        // The camera of a run: the checkpoints' one field of view, the flag over it, 90° for
+        // a file that records none, and an error naming both files when two disagree.
+        let (w, p) = (contender(&wide), contender(&plain));
+        assert_eq!(
+            camera_hfov_deg(std::slice::from_ref(&w), None).unwrap(),
+            120.0
+        );
+        assert_eq!(
+            camera_hfov_deg(std::slice::from_ref(&w), Some(70.0)).unwrap(),
+            70.0
+        );
+        assert_eq!(
+            camera_hfov_deg(std::slice::from_ref(&p), None).unwrap(),
+            90.0
+        );
+        let oracle = Contender {
+            name: "oracle".into(),
+            kind: ContenderKind::Oracle,
+        };
+        assert_eq!(camera_hfov_deg(&[oracle], None).unwrap(), DEFAULT_HFOV_DEG);
+        let e = camera_hfov_deg(&[w, p], None).unwrap_err().to_string();
+        assert!(
+            e.contains("wide.safetensors") && e.contains("plain.safetensors"),
+            "{e}"
+        );
     }
 }
