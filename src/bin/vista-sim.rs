@@ -559,12 +559,13 @@ fn run(cli: Cli) -> Result<()> {
         let dir = cli.out.join(format!("{}_seed{}", kind.name(), cli.seed));
         let map = build_map(&scenario, &opts.camera, &dir, cli.every_meters, 90)?;
         say(&format!(
-            "{kind} (seed {}): reference {:.1} m ({} lap(s)), map of {} nodes in {}",
+            "{kind} (seed {}): reference {:.1} m ({} lap(s)), map of {} nodes in {} ({:.0}° camera)",
             cli.seed,
             scenario.reference_length(),
             scenario.laps,
             map.len(),
-            map.dir.display()
+            map.dir.display(),
+            opts.camera.hfov.to_degrees()
         ));
         let mut runs = vec![];
         for c in &contenders {
@@ -626,6 +627,7 @@ fn run(cli: Cli) -> Result<()> {
         "timeout_factor": opts.timeout_factor,
         "robot": opts.robot,
         "nav": opts.nav,
+        "camera_hfov_deg": opts.camera.hfov.to_degrees(),
         "scenarios": reports,
     });
     std::fs::write(&json, serde_json::to_string_pretty(&body)?)
