@@ -84,3 +84,29 @@ fn generated_world_loads_through_the_data_pipeline() {
         assert!(s.phi > 0.0 && s.distance.is_finite());
     }
 }
+
+/// A synthetic root records its camera, and a config asking for another field of view is
+/// refused by name instead of training on frames it does not describe.
+#[test]
+fn a_root_records_its_camera_and_refuses_another_field_of_view() {
+    use vista::data::synth::{check_camera, run, Preset, SynthArgs, CAMERA_FILE};
+    let dir = tempfile::tempdir().unwrap();
+    let root = dir.path().join("wide");
+    let mut args = SynthArgs::new(&root, Preset::Tiny);
+    args.hfov_deg = Some(100.0);
+    run(&args).unwrap();
+    let text = std::fs::read_to_string(root.join(CAMERA_FILE)).unwrap();
+    assert!(text.contains("hfov_deg = 100"), "{text}");
+    check_camera(&root, Some(100.0)).unwrap();
+    let e = format!("{:#}", check_camera(&root, None).unwrap_err());
+    assert!(
+        e.contains(CAMERA_FILE) && e.contains("data.synth_hfov_deg") && e.contains("100"),
+        "{e}"
+    );
+    // The preset's own camera passes with no setting; a root without the file is not checked.
+    let plain = dir.path().join("plain");
+    run(&SynthArgs::new(&plain, Preset::Tiny)).unwrap();
+    check_camera(&plain, None).unwrap();
+    assert!(check_camera(&plain, Some(120.0)).is_err());
+    check_camera(dir.path(), Some(120.0)).unwrap();
+}

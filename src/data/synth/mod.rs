@@ -556,6 +556,48 @@ fn resolve_args(args: &SynthArgs) -> anyhow::Result<(Vec<DatasetSpec>, Camera)> 
     Ok((specs, cam))
 }
 
+/// The file in a synthetic data root that records the camera of its frames.
+pub const CAMERA_FILE: &str = "camera.toml";
+
+fn write_camera(root: &Path, cam: &Camera) -> anyhow::Result<()> {
+    let path = root.join(CAMERA_FILE);
+    let text = format!(
+        "# Written by `vista-data synth`: the camera of every frame under this root.\n\
+         width = {}\nheight = {}\nhfov_deg = {:?}\n",
+        cam.width,
+        cam.height,
+        cam.hfov.to_degrees()
+    );
+    std::fs::write(&path, text).with_context(|| format!("writing {}", path.display()))
+}
+
+/// Refuses a synthetic data root whose frames were rendered with another field of view than
+/// `hfov_deg` (a config's `data.synth_hfov_deg`; `None` is the presets' 90°), so a config
+/// that changes the camera never trains on an older root's frames. A root without
+/// [`CAMERA_FILE`] (written before it existed, or not synthetic) is not checked.
+pub fn check_camera(root: &Path, hfov_deg: Option<f64>) -> anyhow::Result<()> {
+    let path = root.join(CAMERA_FILE);
+    let text = match std::fs::read_to_string(&path) {
+        Ok(t) => t,
+        Err(e) if e.kind() == std::io::ErrorKind::NotFound => return Ok(()),
+        Err(e) => return Err(e).with_context(|| format!("reading {}", path.display())),
+    };
+    let table: toml::Table =
+        toml::from_str(&text).with_context(|| format!("parsing {}", path.display()))?;
+    let recorded = table
+        .get("hfov_deg")
+        .and_then(|v| v.as_float().or_else(|| v.as_integer().map(|i| i as f64)))
+        .with_context(|| format!("{}: no number hfov_deg", path.display()))?;
+    let wanted = hfov_deg.unwrap_or(Camera::demo().hfov.to_degrees());
+    anyhow::ensure!(
+        (recorded - wanted).abs() < 1e-6,
+        "{} records a {recorded}° camera, but data.synth_hfov_deg asks for {wanted}°: \
+         generate the data into another data.root",
+        path.display()
+    );
+    Ok(())
+}
+
 /// Refuses to mix new data into old unless `--overwrite`, and then removes only what this
 /// command writes.
 fn prepare_root(root: &Path, specs: &[DatasetSpec], overwrite: bool) -> anyhow::Result<()> {
@@ -661,6 +703,7 @@ pub fn run(args: &SynthArgs) -> anyhow::Result<SynthReport> {
         });
     }
     write::write_data_config(&args.out, &configs)?;
+    write_camera(&args.out, &cam)?;
     Ok(SynthReport {
         root: args.out.clone(),
         frames: datasets.iter().map(|d| d.frames).sum(),
