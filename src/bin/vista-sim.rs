@@ -20,12 +20,12 @@ use vista::backend::Backend;
 use vista::eval::closed_loop::ablation::Ablation;
 use vista::eval::closed_loop::bench::{
     camera_hfov_deg, run_contender, trained_hfov_deg, Contender, ContenderKind, ContenderRun,
-    ScenarioReport, DEFAULT_HFOV_DEG,
+    ScenarioReport,
 };
 use vista::eval::closed_loop::figure::{write_figure, Series};
 use vista::eval::closed_loop::{build_map, Cell, TrialOptions};
 use vista::nav::NavConfig;
-use vista::sim::{Camera, Noise, RobotParams, Scenario, ScenarioKind};
+use vista::sim::{Camera, Noise, RobotParams, Scenario, ScenarioKind, DEFAULT_HFOV_DEG};
 
 #[derive(Parser)]
 #[command(

@@ -105,9 +105,8 @@ fn run(args: Args) -> anyhow::Result<()> {
         })?;
         println!("{report}");
     }
-    if cfg.data.synth_preset.is_some() {
-        vista::data::synth::check_camera(&root, cfg.data.synth_hfov_deg)?;
-    }
+    // Any root that records its camera, however it was generated.
+    vista::data::synth::check_camera(&root, cfg.data.synth_hfov_deg)?;
     let data = DataConfig::from_file(&data_path)?;
     let (index, problems) = SampleIndex::build(&root, &data, &cfg.data.sample, Split::Train)?;
     for p in &problems {

@@ -14,7 +14,7 @@ pub mod scenario;
 pub mod world;
 
 pub use drive::{drive_recovery, drive_route, mean_step, DriveParams, Planner};
-pub use render::{render, Camera, Pose};
+pub use render::{render, Camera, Pose, DEFAULT_HFOV_DEG};
 pub use robot::{Collision, Noise, Robot, RobotParams};
 pub use route::Route;
 pub use scenario::{Door, Scenario, ScenarioConfig, ScenarioKind};

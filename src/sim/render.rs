@@ -19,6 +19,10 @@ pub struct Pose {
     pub yaw: f64,
 }
 
+/// The demo camera's horizontal field of view in degrees, which every synthetic preset uses:
+/// the default wherever a checkpoint or a data root records no camera of its own.
+pub const DEFAULT_HFOV_DEG: f64 = 90.0;
+
 /// A pinhole camera looking along the robot's heading, with square pixels.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct Camera {
@@ -412,6 +416,12 @@ pub fn column_depths(world: &World, pose: Pose, cam: &Camera, n: usize) -> Vec<f
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn the_default_field_of_view_is_the_demo_cameras_to_the_bit() {
+        assert_eq!(Camera::demo().hfov, DEFAULT_HFOV_DEG.to_radians());
+        assert_eq!(Camera::demo().hfov.to_degrees(), DEFAULT_HFOV_DEG);
+    }
 
     #[test]
     fn line_cover_is_a_box_filter() {

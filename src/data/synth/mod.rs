@@ -588,7 +588,7 @@ pub fn check_camera(root: &Path, hfov_deg: Option<f64>) -> anyhow::Result<()> {
         .get("hfov_deg")
         .and_then(|v| v.as_float().or_else(|| v.as_integer().map(|i| i as f64)))
         .with_context(|| format!("{}: no number hfov_deg", path.display()))?;
-    let wanted = hfov_deg.unwrap_or(Camera::demo().hfov.to_degrees());
+    let wanted = hfov_deg.unwrap_or(crate::sim::DEFAULT_HFOV_DEG);
     anyhow::ensure!(
         (recorded - wanted).abs() < 1e-6,
         "{} records a {recorded}° camera, but data.synth_hfov_deg asks for {wanted}°: \

@@ -13,7 +13,7 @@ use super::oracle::RoutePredictor;
 use super::{run_cells, Cell, SimMap, TrialOptions, TrialResult};
 use crate::eval::load_checkpoint;
 use crate::nav::{Navigator, VistaPredictor};
-use crate::sim::Scenario;
+use crate::sim::{Scenario, DEFAULT_HFOV_DEG};
 
 /// Who drives.
 #[derive(Debug, Clone, PartialEq)]
@@ -116,9 +116,6 @@ pub fn camera_hfov_deg(contenders: &[Contender], flag: Option<f64>) -> Result<f6
     }
     Ok(found.map_or(DEFAULT_HFOV_DEG, |(d, _)| d))
 }
-
-/// The synthetic presets' horizontal field of view (`sim::Camera::demo`).
-pub const DEFAULT_HFOV_DEG: f64 = 90.0;
 
 /// The ground-truth predictor's context and horizon: the paper model's k = 5, ℓ = 5.
 const ORACLE_CONTEXT: usize = 5;
