@@ -128,6 +128,18 @@ pub struct DatasetSpec {
     /// ([`drive::drive_recovery`]) of up to `frames` frames from a start up to `max_offset` m
     /// off the route and `max_turn` rad off its heading.
     pub recovery: Option<Recovery>,
+    /// Route datasets only, instead of recoveries: trajectories past the first `world_count`
+    /// are forks off the recording ([`drive::drive_fork`]).
+    pub fork: Option<Fork>,
+}
+
+/// See [`DatasetSpec::fork`]: the recording's last `lead_s` seconds before the fork, then a
+/// drive to a point `dist` m away, up to `frames` frames in all.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Fork {
+    pub lead_s: f64,
+    pub dist: (f64, f64),
+    pub frames: usize,
 }
 
 /// See [`DatasetSpec::recovery`].
@@ -264,6 +276,7 @@ pub fn preset_specs(preset: Preset) -> (Vec<DatasetSpec>, Camera) {
             min_rate_hz: 2.0,
             start_wait_s: (0.0, 0.0),
             recovery: None,
+            fork: None,
         },
         DatasetSpec {
             name: "synth_mid".into(),
@@ -274,6 +287,7 @@ pub fn preset_specs(preset: Preset) -> (Vec<DatasetSpec>, Camera) {
             min_rate_hz: 2.0,
             start_wait_s: (0.0, 0.0),
             recovery: None,
+            fork: None,
         },
         DatasetSpec {
             name: "synth_fast".into(),
@@ -284,6 +298,7 @@ pub fn preset_specs(preset: Preset) -> (Vec<DatasetSpec>, Camera) {
             min_rate_hz: 2.0,
             start_wait_s: (0.0, 0.0),
             recovery: None,
+            fork: None,
         },
     ];
     (specs, cam)
@@ -332,6 +347,7 @@ fn sim_specs() -> (Vec<DatasetSpec>, Camera) {
         // contexts lie wholly in the wait and others straddle the drive-off.
         start_wait_s: (1.0, 4.0),
         recovery: None,
+        fork: None,
     };
     // Per route world: the recording, then two recovery drives of up to 30 s (8 Hz) or 60 s
     // (4 Hz) from up to 1 m and 0.9 rad off the route (shrunk near walls). Up to 0.35 m and
@@ -360,6 +376,16 @@ fn sim_specs() -> (Vec<DatasetSpec>, Camera) {
             240,
         ),
         spec("sim_wander", Worlds::Generated(25), wander, 50),
+        // Per route world: the recording, then four forks off it, each the recording's last
+        // 4 s and a drive to a point 1.5–5 m away off the route.
+        DatasetSpec {
+            fork: Some(Fork {
+                lead_s: 4.0,
+                dist: (1.5, 5.0),
+                frames: 200,
+            }),
+            ..spec("sim_fork", Worlds::Routes(60), route(0.3, 8.0), 300)
+        },
     ];
     (specs, Camera::demo())
 }
@@ -414,6 +440,11 @@ impl Place {
                 Planner::new(world, spec.drive.radius + spec.drive.margin)
                     .with_context(|| format!("dataset {}", spec.name))?,
             )),
+            // Forks plan their own way off the route.
+            Self::Route(sc) if spec.fork.is_some() => Ok(Some(
+                Planner::new(&sc.world, spec.drive.radius + spec.drive.margin)
+                    .with_context(|| format!("dataset {}", spec.name))?,
+            )),
             Self::Route(_) => Ok(None),
         }
     }
@@ -427,6 +458,21 @@ impl Place {
         rng: &mut SplitMix64,
     ) -> anyhow::Result<Vec<Pose>> {
         match (self, planner) {
+            (Self::Route(sc), Some(p)) if recovery && spec.fork.is_some() => {
+                let f = spec.fork.expect("checked");
+                let lead = (f.lead_s * spec.drive.rate_hz).round() as usize;
+                let frames = f.frames.min(spec.drive.frames.max(2));
+                Ok(
+                    drive::drive_fork(p, &spec.drive, &sc.recording, lead, f.dist, frames, rng)
+                        .unwrap_or_else(|e| {
+                            eprintln!(
+                                "note: {}: {e:#}; this trajectory repeats the recording",
+                                spec.name
+                            );
+                            sc.recording[..sc.recording.len().min(frames)].to_vec()
+                        }),
+                )
+            }
             (Self::Route(sc), _) => {
                 let (lo, hi) = spec.start_wait_s;
                 let wait = if hi > 0.0 { rng.uniform(lo, hi) } else { 0.0 };
