@@ -701,11 +701,17 @@ fn follow_from(
 /// A fork off a recorded route: the recording's last `lead` poses up to a random pose
 /// `route[k]`, then, at the speed recorded there, the planner's way to a free point `dist`
 /// metres away (uniform in the range, within ±90° of the heading) that lies at least 1 m from
-/// the rest of the route, at most `max_frames` frames in all. A recording passes each place
+/// the rest of the route, reached within `max_frames` frames in all. A recording passes each place
 /// once, on one way, so its image alone predicts the next waypoints; a fork shares the
 /// approach (the same frames and history) and goes elsewhere, so only the goal image tells the
-/// two apart, as at a junction a deployed robot must choose by the goal. Tries 24 points;
-/// errors if none is reachable without a collision.
+/// two apart, as at a junction a deployed robot must choose by the goal.
+///
+/// The fork pose is drawn from `pose_rng`, so forks given equal generators share one approach
+/// and differ only after it: several exits from one place. The point's bearing lies in
+/// `sector` (fractions of ±90° off the heading), so such exits go different ways. Tries 16
+/// points from that pose, then 8 from other poses (drawn from `rng`); errors if none is
+/// reachable without a collision.
+#[allow(clippy::too_many_arguments)]
 pub fn drive_fork(
     planner: &Planner,
     params: &DriveParams,
@@ -713,6 +719,7 @@ pub fn drive_fork(
     lead: usize,
     dist: (f64, f64),
     max_frames: usize,
+    (pose_rng, sector): (&mut SplitMix64, (f64, f64)),
     rng: &mut SplitMix64,
 ) -> anyhow::Result<Vec<Pose>> {
     params.validate()?;
@@ -725,13 +732,19 @@ pub fn drive_fork(
     let free = planner.free_cells();
     anyhow::ensure!(!free.is_empty(), "drive: no free cell to fork to");
     let mut last_err = None;
-    for _ in 0..24 {
-        let k = lead + rng.below((route.len() - lead - 8) as u64) as usize;
+    let span = (route.len() - lead - 8) as u64;
+    let shared = lead + pose_rng.below(span) as usize;
+    for attempt in 0..24 {
+        let k = if attempt < 16 {
+            shared
+        } else {
+            lead + rng.below(span) as usize
+        };
         let p = route[k];
         let step = ((p.x - route[k - 1].x).powi(2) + (p.y - route[k - 1].y).powi(2)).sqrt();
         let speed = step * params.rate_hz;
         let want = rng.uniform(dist.0, dist.1);
-        let bearing = p.yaw + rng.uniform(-1.0, 1.0) * std::f64::consts::FRAC_PI_2;
+        let bearing = p.yaw + rng.uniform(sector.0, sector.1) * std::f64::consts::FRAC_PI_2;
         let (tx, ty) = (p.x + want * bearing.cos(), p.y + want * bearing.sin());
         let near = |x: f64, y: f64| (x - tx).powi(2) + (y - ty).powi(2);
         let Some(&c) = free.iter().min_by(|&&a, &&b| {
@@ -753,10 +766,16 @@ pub fn drive_fork(
             continue;
         }
         match drive_route_from(planner, params, (p, speed), &[(x, y)], rng) {
+            // A way that does not reach the point within the frames mostly goes on along the
+            // route first: not the fork wanted.
+            Ok(fork) if lead + fork.len() > max_frames => {
+                last_err = Some(anyhow::anyhow!(
+                    "the way is longer than {max_frames} frames"
+                ))
+            }
             Ok(fork) => {
                 let mut poses = route[k - lead..k].to_vec();
                 poses.extend(fork);
-                poses.truncate(max_frames.max(lead + 2));
                 return Ok(poses);
             }
             Err(e) => last_err = Some(e),
@@ -829,9 +848,22 @@ mod tests {
         let planner = Planner::new(&sc.world, sc.drive.radius + sc.drive.margin).unwrap();
         let r = &sc.recording;
         let lead = 16;
+        let mut first = Vec::new();
         for seed in 0..4 {
             let mut rng = SplitMix64::new(seed);
-            let f = drive_fork(&planner, &sc.drive, r, lead, (1.5, 5.0), 200, &mut rng).unwrap();
+            let fork = (&mut SplitMix64::new(100 + seed), (-1.0, 1.0));
+            let f = drive_fork(
+                &planner,
+                &sc.drive,
+                r,
+                lead,
+                (1.5, 5.0),
+                200,
+                fork,
+                &mut rng,
+            )
+            .unwrap();
+            first.push(f[0]);
             assert!(
                 f.len() <= 200 && f.len() > lead + 2,
                 "seed {seed}: {} poses",
@@ -864,6 +896,57 @@ mod tests {
                 .fold(f64::INFINITY, f64::min);
             assert!(off > 0.75, "seed {seed}: ends {off:.2} m from the route");
         }
+        assert!(
+            first.windows(2).any(|w| w[0] != w[1]),
+            "forks from one pose"
+        );
+    }
+
+    #[test]
+    fn exits_share_the_fork_pose_and_leave_to_their_own_sides() {
+        use crate::sim::{Scenario, ScenarioKind};
+        let sc = Scenario::new(ScenarioKind::Rooms, 3).unwrap();
+        let planner = Planner::new(&sc.world, sc.drive.radius + sc.drive.margin).unwrap();
+        let (r, lead) = (&sc.recording, 16);
+        let mut shared = 0;
+        for group in 0..4u64 {
+            // Left (+y) and right sectors from one pose generator.
+            let exits: Vec<Vec<Pose>> = [(0.3, 1.0), (-1.0, -0.3)]
+                .into_iter()
+                .map(|sector| {
+                    let fork = (&mut SplitMix64::new(7 + group), sector);
+                    let mut rng = SplitMix64::new(group * 10 + (sector.0 > 0.0) as u64);
+                    drive_fork(
+                        &planner,
+                        &sc.drive,
+                        r,
+                        lead,
+                        (1.5, 3.5),
+                        120,
+                        fork,
+                        &mut rng,
+                    )
+                    .unwrap()
+                })
+                .collect();
+            if exits[0][lead] != exits[1][lead] {
+                continue; // one exit found no point from the shared pose and forked elsewhere
+            }
+            shared += 1;
+            assert_eq!(exits[0][..=lead], exits[1][..=lead], "group {group}");
+            // Where each ends, in the fork pose's frame: left of it, then right of it.
+            let p = exits[0][lead];
+            let side = |f: &[Pose]| {
+                let e = f.last().unwrap();
+                -(e.x - p.x) * p.yaw.sin() + (e.y - p.y) * p.yaw.cos()
+            };
+            assert!(side(&exits[0]) > 0.0, "group {group}: left exit ends right");
+            assert!(side(&exits[1]) < 0.0, "group {group}: right exit ends left");
+        }
+        assert!(
+            shared >= 2,
+            "only {shared} of 4 groups shared their fork pose"
+        );
     }
 
     #[test]

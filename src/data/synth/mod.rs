@@ -134,12 +134,14 @@ pub struct DatasetSpec {
 }
 
 /// See [`DatasetSpec::fork`]: the recording's last `lead_s` seconds before the fork, then a
-/// drive to a point `dist` m away, up to `frames` frames in all.
+/// drive to a point `dist` m away, up to `frames` frames in all. Each group of `exits` forks
+/// of a world leaves the route at one pose, each exit in its own sector of ±90°.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct Fork {
     pub lead_s: f64,
     pub dist: (f64, f64),
     pub frames: usize,
+    pub exits: usize,
 }
 
 /// See [`DatasetSpec::recovery`].
@@ -376,15 +378,17 @@ fn sim_specs() -> (Vec<DatasetSpec>, Camera) {
             240,
         ),
         spec("sim_wander", Worlds::Generated(25), wander, 50),
-        // Per route world: the recording, then four forks off it, each the recording's last
-        // 4 s and a drive to a point 1.5–5 m away off the route.
+        // Per route world: the recording, then two groups of three forks off it, each fork
+        // the recording's last 4 s and a drive to a point 1.5–3 m away off the route; a
+        // group's forks leave at one pose, to the left, ahead and to the right.
         DatasetSpec {
             fork: Some(Fork {
                 lead_s: 4.0,
-                dist: (1.5, 5.0),
-                frames: 200,
+                dist: (1.5, 3.0),
+                frames: 140,
+                exits: 3,
             }),
-            ..spec("sim_fork", Worlds::Routes(60), route(0.3, 8.0), 300)
+            ..spec("sim_fork", Worlds::Routes(60), route(0.3, 8.0), 420)
         },
     ];
     (specs, Camera::demo())
@@ -454,24 +458,38 @@ impl Place {
         &self,
         planner: Option<&Planner>,
         spec: &DatasetSpec,
-        recovery: bool,
+        (branch, world_seed): (usize, u64),
         rng: &mut SplitMix64,
     ) -> anyhow::Result<Vec<Pose>> {
+        let recovery = branch > 0;
         match (self, planner) {
             (Self::Route(sc), Some(p)) if recovery && spec.fork.is_some() => {
                 let f = spec.fork.expect("checked");
                 let lead = (f.lead_s * spec.drive.rate_hz).round() as usize;
                 let frames = f.frames.min(spec.drive.frames.max(2));
-                Ok(
-                    drive::drive_fork(p, &spec.drive, &sc.recording, lead, f.dist, frames, rng)
-                        .unwrap_or_else(|e| {
-                            eprintln!(
-                                "note: {}: {e:#}; this trajectory repeats the recording",
-                                spec.name
-                            );
-                            sc.recording[..sc.recording.len().min(frames)].to_vec()
-                        }),
+                let exits = f.exits.max(1);
+                let (group, exit) = ((branch - 1) / exits, (branch - 1) % exits);
+                let mut pose_rng = SplitMix64::derive(world_seed, &[0xF04C, group as u64]);
+                let width = 2.0 / exits as f64;
+                let sector = (-1.0 + width * exit as f64, -1.0 + width * (exit + 1) as f64);
+                let fork = (&mut pose_rng, sector);
+                Ok(drive::drive_fork(
+                    p,
+                    &spec.drive,
+                    &sc.recording,
+                    lead,
+                    f.dist,
+                    frames,
+                    fork,
+                    rng,
                 )
+                .unwrap_or_else(|e| {
+                    eprintln!(
+                        "note: {}: {e:#}; this trajectory repeats the recording",
+                        spec.name
+                    );
+                    sc.recording[..sc.recording.len().min(frames)].to_vec()
+                }))
             }
             (Self::Route(sc), _) => {
                 let (lo, hi) = spec.start_wait_s;
@@ -711,9 +729,9 @@ pub fn run(args: &SynthArgs) -> anyhow::Result<SynthReport> {
             let w = t % spec.world_count();
             let place = &worlds[d][w];
             let mut rng = SplitMix64::derive(spec.world_seed(args.seed), &[t as u64]);
-            let recovery = t >= spec.world_count();
+            let branch = (t / spec.world_count(), spec.world_seed_of(args.seed, w));
             let poses = place
-                .drive(planners[d][w].as_ref(), spec, recovery, &mut rng)
+                .drive(planners[d][w].as_ref(), spec, branch, &mut rng)
                 .with_context(|| format!("{}/{name}", spec.name))?;
             let dir = args.out.join(&spec.name).join(&name);
             write::write_trajectory(&dir, &poses, args.jpeg_quality, |p| {
