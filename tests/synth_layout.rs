@@ -156,7 +156,7 @@ fn sim_preset_drives_many_worlds_and_scenario_routes() {
     args.width = Some(32);
     args.height = Some(24);
     let report = run(&args).unwrap();
-    assert_eq!(report.datasets.len(), 5);
+    assert_eq!(report.datasets.len(), 4);
     let (specs, _) = preset_specs(Preset::Sim);
     let slow = &specs[0];
     assert_eq!(slow.worlds, Worlds::Routes(50));
@@ -207,13 +207,4 @@ fn sim_preset_drives_many_worlds_and_scenario_routes() {
     let ws: BTreeSet<u64> = (0..3).map(|w| wander.world_seed_of(0, w)).collect();
     assert_eq!(ws.len(), 3);
     assert_eq!(report.datasets[3].trajectories, 4);
-    // Forks off the route worlds' recordings (`drive_fork`'s tests): their own worlds, every
-    // trajectory past the recordings a fork.
-    let fork = &specs[4];
-    assert_eq!(report.datasets[4].name, "sim_fork");
-    assert_eq!((fork.worlds, fork.recovery), (Worlds::Routes(60), None));
-    assert!(fork.fork.is_some());
-    assert_eq!(report.datasets[4].trajectories, 4);
-    assert!(fork.world_seed_of(0, 0) >= TRAIN_WORLD_SEED_BASE);
-    assert_ne!(fork.world_seed_of(0, 0), slow.world_seed_of(0, 0));
 }

@@ -510,17 +510,6 @@ pub fn drive_route(
     via: &[(f64, f64)],
     rng: &mut SplitMix64,
 ) -> anyhow::Result<Vec<Pose>> {
-    drive_route_from(planner, params, (start, 0.0), via, rng)
-}
-
-/// [`drive_route`] from `start` already moving at `speed` m/s.
-fn drive_route_from(
-    planner: &Planner,
-    params: &DriveParams,
-    (start, speed): (Pose, f64),
-    via: &[(f64, f64)],
-    rng: &mut SplitMix64,
-) -> anyhow::Result<Vec<Pose>> {
     params.validate()?;
     anyhow::ensure!(
         !via.is_empty(),
@@ -566,7 +555,6 @@ fn drive_route_from(
     // Generous: ten times the cruise time plus a minute of turning.
     let max_steps = ((10.0 * length / params.speed + 60.0) * params.rate_hz * SUB as f64) as usize;
     let mut rec = Recorder::new(params, start, max_steps, usize::MAX);
-    rec.v = speed;
     rec.follow(world, &path, ds, rng)?;
     // The final pose, if the robot moved since the last recorded frame.
     if rec.frames.last() != Some(&rec.pose) {
@@ -698,94 +686,6 @@ fn follow_from(
     Ok(rec.frames)
 }
 
-/// A fork off a recorded route: the recording's last `lead` poses up to a random pose
-/// `route[k]`, then, at the speed recorded there, the planner's way to a free point `dist`
-/// metres away (uniform in the range, within ±90° of the heading) that lies at least 1 m from
-/// the rest of the route, reached within `max_frames` frames in all. A recording passes each place
-/// once, on one way, so its image alone predicts the next waypoints; a fork shares the
-/// approach (the same frames and history) and goes elsewhere, so only the goal image tells the
-/// two apart, as at a junction a deployed robot must choose by the goal.
-///
-/// The fork pose is drawn from `pose_rng`, so forks given equal generators share one approach
-/// and differ only after it: several exits from one place. The point's bearing lies in
-/// `sector` (fractions of ±90° off the heading), so such exits go different ways. Tries 16
-/// points from that pose, then 8 from other poses (drawn from `rng`); errors if none is
-/// reachable without a collision.
-#[allow(clippy::too_many_arguments)]
-pub fn drive_fork(
-    planner: &Planner,
-    params: &DriveParams,
-    route: &[Pose],
-    lead: usize,
-    dist: (f64, f64),
-    max_frames: usize,
-    (pose_rng, sector): (&mut SplitMix64, (f64, f64)),
-    rng: &mut SplitMix64,
-) -> anyhow::Result<Vec<Pose>> {
-    params.validate()?;
-    let lead = lead.max(1);
-    anyhow::ensure!(
-        route.len() > lead + 8,
-        "drive: a {}-pose route is too short to fork after {lead} poses",
-        route.len()
-    );
-    let free = planner.free_cells();
-    anyhow::ensure!(!free.is_empty(), "drive: no free cell to fork to");
-    let mut last_err = None;
-    let span = (route.len() - lead - 8) as u64;
-    let shared = lead + pose_rng.below(span) as usize;
-    for attempt in 0..24 {
-        let k = if attempt < 16 {
-            shared
-        } else {
-            lead + rng.below(span) as usize
-        };
-        let p = route[k];
-        let step = ((p.x - route[k - 1].x).powi(2) + (p.y - route[k - 1].y).powi(2)).sqrt();
-        let speed = step * params.rate_hz;
-        let want = rng.uniform(dist.0, dist.1);
-        let bearing = p.yaw + rng.uniform(sector.0, sector.1) * std::f64::consts::FRAC_PI_2;
-        let (tx, ty) = (p.x + want * bearing.cos(), p.y + want * bearing.sin());
-        let near = |x: f64, y: f64| (x - tx).powi(2) + (y - ty).powi(2);
-        let Some(&c) = free.iter().min_by(|&&a, &&b| {
-            let (pa, pb) = (planner.centre(a), planner.centre(b));
-            near(pa.0, pa.1).total_cmp(&near(pb.0, pb.1))
-        }) else {
-            continue;
-        };
-        let (x, y) = planner.centre(c);
-        if near(x, y).sqrt() > 0.5 * want {
-            continue;
-        }
-        // Elsewhere: not a point the recording goes on to.
-        let off_route = route[k..]
-            .iter()
-            .map(|q| ((q.x - x).powi(2) + (q.y - y).powi(2)).sqrt())
-            .fold(f64::INFINITY, f64::min);
-        if off_route < 1.0 {
-            continue;
-        }
-        match drive_route_from(planner, params, (p, speed), &[(x, y)], rng) {
-            // A way that does not reach the point within the frames mostly goes on along the
-            // route first: not the fork wanted.
-            Ok(fork) if lead + fork.len() > max_frames => {
-                last_err = Some(anyhow::anyhow!(
-                    "the way is longer than {max_frames} frames"
-                ))
-            }
-            Ok(fork) => {
-                let mut poses = route[k - lead..k].to_vec();
-                poses.extend(fork);
-                return Ok(poses);
-            }
-            Err(e) => last_err = Some(e),
-        }
-    }
-    Err(last_err
-        .unwrap_or_else(|| anyhow::anyhow!("no free point off the route in range"))
-        .context("drive: no fork in 24 attempts"))
-}
-
 /// Mean distance between consecutive recorded positions (metres per frame).
 pub fn mean_step(poses: &[Pose]) -> f64 {
     if poses.len() < 2 {
@@ -839,114 +739,6 @@ mod tests {
         }
         let m = mean_step(&a);
         assert!(m > 0.05 && m < 0.2, "mean step {m}");
-    }
-
-    #[test]
-    fn forks_share_the_approach_and_then_leave_the_route() {
-        use crate::sim::{Scenario, ScenarioKind};
-        let sc = Scenario::new(ScenarioKind::Rooms, 3).unwrap();
-        let planner = Planner::new(&sc.world, sc.drive.radius + sc.drive.margin).unwrap();
-        let r = &sc.recording;
-        let lead = 16;
-        let mut first = Vec::new();
-        for seed in 0..4 {
-            let mut rng = SplitMix64::new(seed);
-            let fork = (&mut SplitMix64::new(100 + seed), (-1.0, 1.0));
-            let f = drive_fork(
-                &planner,
-                &sc.drive,
-                r,
-                lead,
-                (1.5, 5.0),
-                200,
-                fork,
-                &mut rng,
-            )
-            .unwrap();
-            first.push(f[0]);
-            assert!(
-                f.len() <= 200 && f.len() > lead + 2,
-                "seed {seed}: {} poses",
-                f.len()
-            );
-            // The approach is the recording's own poses, in order.
-            let k = r
-                .iter()
-                .position(|q| *q == f[0])
-                .expect("starts on the recording");
-            assert_eq!(&f[..lead + 1], &r[k..k + lead + 1], "seed {seed}");
-            // Moving at the fork: its first step is as long as the recording's.
-            let step = |a: &Pose, b: &Pose| ((a.x - b.x).powi(2) + (a.y - b.y).powi(2)).sqrt();
-            let (rec, fork) = (
-                step(&r[k + lead], &r[k + lead + 1]),
-                step(&f[lead], &f[lead + 1]),
-            );
-            assert!(
-                (fork - rec).abs() < 0.5 * rec,
-                "seed {seed}: step {fork} vs {rec}"
-            );
-            for q in &f {
-                assert!(sc.world.clearance(q.x, q.y, 1.0) >= sc.drive.radius);
-            }
-            // It ends at least 0.75 m from every pose the recording goes on to.
-            let end = f.last().unwrap();
-            let off = r[k + lead..]
-                .iter()
-                .map(|q| step(q, end))
-                .fold(f64::INFINITY, f64::min);
-            assert!(off > 0.75, "seed {seed}: ends {off:.2} m from the route");
-        }
-        assert!(
-            first.windows(2).any(|w| w[0] != w[1]),
-            "forks from one pose"
-        );
-    }
-
-    #[test]
-    fn exits_share_the_fork_pose_and_leave_to_their_own_sides() {
-        use crate::sim::{Scenario, ScenarioKind};
-        let sc = Scenario::new(ScenarioKind::Rooms, 3).unwrap();
-        let planner = Planner::new(&sc.world, sc.drive.radius + sc.drive.margin).unwrap();
-        let (r, lead) = (&sc.recording, 16);
-        let mut shared = 0;
-        for group in 0..4u64 {
-            // Left (+y) and right sectors from one pose generator.
-            let exits: Vec<Vec<Pose>> = [(0.3, 1.0), (-1.0, -0.3)]
-                .into_iter()
-                .map(|sector| {
-                    let fork = (&mut SplitMix64::new(7 + group), sector);
-                    let mut rng = SplitMix64::new(group * 10 + (sector.0 > 0.0) as u64);
-                    drive_fork(
-                        &planner,
-                        &sc.drive,
-                        r,
-                        lead,
-                        (1.5, 3.5),
-                        120,
-                        fork,
-                        &mut rng,
-                    )
-                    .unwrap()
-                })
-                .collect();
-            if exits[0][lead] != exits[1][lead] {
-                continue; // one exit found no point from the shared pose and forked elsewhere
-            }
-            shared += 1;
-            assert_eq!(exits[0][..=lead], exits[1][..=lead], "group {group}");
-            // Where each ends, in the fork pose's frame: left of it, then right of it.
-            let p = exits[0][lead];
-            let side = |f: &[Pose]| {
-                let e = f.last().unwrap();
-                -(e.x - p.x) * p.yaw.sin() + (e.y - p.y) * p.yaw.cos()
-            };
-            assert!(side(&exits[0]) > 0.0, "group {group}: left exit ends right");
-            assert!(side(&exits[1]) < 0.0, "group {group}: right exit ends left");
-        }
-        assert!(
-            shared >= 2,
-            "only {shared} of 4 groups shared their fork pose"
-        );
     }
 
     #[test]

@@ -128,20 +128,6 @@ pub struct DatasetSpec {
     /// ([`drive::drive_recovery`]) of up to `frames` frames from a start up to `max_offset` m
     /// off the route and `max_turn` rad off its heading.
     pub recovery: Option<Recovery>,
-    /// Route datasets only, instead of recoveries: trajectories past the first `world_count`
-    /// are forks off the recording ([`drive::drive_fork`]).
-    pub fork: Option<Fork>,
-}
-
-/// See [`DatasetSpec::fork`]: the recording's last `lead_s` seconds before the fork, then a
-/// drive to a point `dist` m away, up to `frames` frames in all. Each group of `exits` forks
-/// of a world leaves the route at one pose, each exit in its own sector of ±90°.
-#[derive(Debug, Clone, Copy, PartialEq)]
-pub struct Fork {
-    pub lead_s: f64,
-    pub dist: (f64, f64),
-    pub frames: usize,
-    pub exits: usize,
 }
 
 /// See [`DatasetSpec::recovery`].
@@ -278,7 +264,6 @@ pub fn preset_specs(preset: Preset) -> (Vec<DatasetSpec>, Camera) {
             min_rate_hz: 2.0,
             start_wait_s: (0.0, 0.0),
             recovery: None,
-            fork: None,
         },
         DatasetSpec {
             name: "synth_mid".into(),
@@ -289,7 +274,6 @@ pub fn preset_specs(preset: Preset) -> (Vec<DatasetSpec>, Camera) {
             min_rate_hz: 2.0,
             start_wait_s: (0.0, 0.0),
             recovery: None,
-            fork: None,
         },
         DatasetSpec {
             name: "synth_fast".into(),
@@ -300,7 +284,6 @@ pub fn preset_specs(preset: Preset) -> (Vec<DatasetSpec>, Camera) {
             min_rate_hz: 2.0,
             start_wait_s: (0.0, 0.0),
             recovery: None,
-            fork: None,
         },
     ];
     (specs, cam)
@@ -349,7 +332,6 @@ fn sim_specs() -> (Vec<DatasetSpec>, Camera) {
         // contexts lie wholly in the wait and others straddle the drive-off.
         start_wait_s: (1.0, 4.0),
         recovery: None,
-        fork: None,
     };
     // Per route world: the recording, then two recovery drives of up to 30 s (8 Hz) or 60 s
     // (4 Hz) from up to 1 m and 0.9 rad off the route (shrunk near walls). Up to 0.35 m and
@@ -378,18 +360,6 @@ fn sim_specs() -> (Vec<DatasetSpec>, Camera) {
             240,
         ),
         spec("sim_wander", Worlds::Generated(25), wander, 50),
-        // Per route world: the recording, then two groups of three forks off it, each fork
-        // the recording's last 4 s and a drive to a point 1.5–3 m away off the route; a
-        // group's forks leave at one pose, to the left, ahead and to the right.
-        DatasetSpec {
-            fork: Some(Fork {
-                lead_s: 4.0,
-                dist: (1.5, 3.0),
-                frames: 140,
-                exits: 3,
-            }),
-            ..spec("sim_fork", Worlds::Routes(60), route(0.3, 8.0), 420)
-        },
     ];
     (specs, Camera::demo())
 }
@@ -444,11 +414,6 @@ impl Place {
                 Planner::new(world, spec.drive.radius + spec.drive.margin)
                     .with_context(|| format!("dataset {}", spec.name))?,
             )),
-            // Forks plan their own way off the route.
-            Self::Route(sc) if spec.fork.is_some() => Ok(Some(
-                Planner::new(&sc.world, spec.drive.radius + spec.drive.margin)
-                    .with_context(|| format!("dataset {}", spec.name))?,
-            )),
             Self::Route(_) => Ok(None),
         }
     }
@@ -458,39 +423,10 @@ impl Place {
         &self,
         planner: Option<&Planner>,
         spec: &DatasetSpec,
-        (branch, world_seed): (usize, u64),
+        recovery: bool,
         rng: &mut SplitMix64,
     ) -> anyhow::Result<Vec<Pose>> {
-        let recovery = branch > 0;
         match (self, planner) {
-            (Self::Route(sc), Some(p)) if recovery && spec.fork.is_some() => {
-                let f = spec.fork.expect("checked");
-                let lead = (f.lead_s * spec.drive.rate_hz).round() as usize;
-                let frames = f.frames.min(spec.drive.frames.max(2));
-                let exits = f.exits.max(1);
-                let (group, exit) = ((branch - 1) / exits, (branch - 1) % exits);
-                let mut pose_rng = SplitMix64::derive(world_seed, &[0xF04C, group as u64]);
-                let width = 2.0 / exits as f64;
-                let sector = (-1.0 + width * exit as f64, -1.0 + width * (exit + 1) as f64);
-                let fork = (&mut pose_rng, sector);
-                Ok(drive::drive_fork(
-                    p,
-                    &spec.drive,
-                    &sc.recording,
-                    lead,
-                    f.dist,
-                    frames,
-                    fork,
-                    rng,
-                )
-                .unwrap_or_else(|e| {
-                    eprintln!(
-                        "note: {}: {e:#}; this trajectory repeats the recording",
-                        spec.name
-                    );
-                    sc.recording[..sc.recording.len().min(frames)].to_vec()
-                }))
-            }
             (Self::Route(sc), _) => {
                 let (lo, hi) = spec.start_wait_s;
                 let wait = if hi > 0.0 { rng.uniform(lo, hi) } else { 0.0 };
@@ -729,9 +665,9 @@ pub fn run(args: &SynthArgs) -> anyhow::Result<SynthReport> {
             let w = t % spec.world_count();
             let place = &worlds[d][w];
             let mut rng = SplitMix64::derive(spec.world_seed(args.seed), &[t as u64]);
-            let branch = (t / spec.world_count(), spec.world_seed_of(args.seed, w));
+            let recovery = t >= spec.world_count();
             let poses = place
-                .drive(planners[d][w].as_ref(), spec, branch, &mut rng)
+                .drive(planners[d][w].as_ref(), spec, recovery, &mut rng)
                 .with_context(|| format!("{}/{name}", spec.name))?;
             let dir = args.out.join(&spec.name).join(&name);
             write::write_trajectory(&dir, &poses, args.jpeg_quality, |p| {
