@@ -89,7 +89,7 @@ fn oracle_run_writes_tables_json_and_figure() {
 fn bad_input_is_named() {
     let dir = tempfile::tempdir().unwrap();
     let o = dir.path().to_str().unwrap();
-    let cases: [(&[&str], &str); 5] = [
+    let cases: [(&[&str], &str); 7] = [
         (
             &["--scenario", "sharp_turn", "--out", o],
             "nothing to drive",
@@ -112,6 +112,21 @@ fn bad_input_is_named() {
                 o,
             ],
             "nope.safetensors: no such file",
+        ),
+        (
+            &["--ensemble", "pair", "--scenario", "loop", "--out", o],
+            "expected NAME=PATH,PATH",
+        ),
+        (
+            &[
+                "--ensemble",
+                "pair=nope.safetensors",
+                "--scenario",
+                "loop",
+                "--out",
+                o,
+            ],
+            "--ensemble pair: nope.safetensors: no such file",
         ),
         (
             &[
@@ -207,4 +222,60 @@ fn a_checkpoint_drives_one_trial() {
     assert_eq!(stats.nodes_encoded, map.len());
     assert_eq!(stats.frames_encoded, r.ticks, "{stats:?}");
     assert!(r.ticks > cfg.context);
+}
+
+/// An ensemble of one model twice drives exactly as the model alone (the mean of equal answers
+/// is the answer), through the same CLI run and the same map.
+#[test]
+fn an_ensemble_of_one_model_twice_drives_as_the_model() {
+    let dir = tempfile::tempdir().unwrap();
+    let ckpt = dir.path().join("tiny.safetensors");
+    let cfg = VistaConfig::tiny(32);
+    let model = cfg.init(&Device::flex());
+    let (tensors, meta) = model.to_safetensors_parts(&cfg);
+    write_safetensors(&ckpt, &tensors, &meta, Precision::F32).unwrap();
+    let out_dir = dir.path().join("out");
+    let c = ckpt.display();
+    let out = sim(&[
+        "--checkpoint",
+        &format!("solo={c}"),
+        "--ensemble",
+        &format!("pair={c},{c}"),
+        "--scenario",
+        "sharp_turn",
+        "--cells",
+        "A",
+        "--trials",
+        "1",
+        "--width",
+        "32",
+        "--height",
+        "24",
+        "--out",
+        out_dir.to_str().unwrap(),
+    ]);
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let json: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(out_dir.join("results.json")).unwrap())
+            .unwrap();
+    let runs = &json["scenarios"][0]["runs"];
+    assert_eq!(runs[0]["predictor"], "solo");
+    assert_eq!(runs[1]["predictor"], "pair");
+    let (a, b) = (&runs[0]["results"][0], &runs[1]["results"][0]);
+    for key in ["outcome", "ticks", "final_closest_node"] {
+        assert_eq!(a[key], b[key], "{key}");
+    }
+    let (pa, pb) = (a["path"].as_array().unwrap(), b["path"].as_array().unwrap());
+    assert!(pa.len() > 5, "{a}");
+    assert_eq!(pa.len(), pb.len());
+    for (p, q) in pa.iter().zip(pb) {
+        for i in 0..3 {
+            let (x, y) = (p[i].as_f64().unwrap(), q[i].as_f64().unwrap());
+            assert!((x - y).abs() < 1e-4, "{p} vs {q}");
+        }
+    }
 }

@@ -41,6 +41,10 @@ struct Cli {
     /// A model to drive: NAME=PATH or PATH (an exported model.safetensors); repeatable.
     #[arg(long)]
     checkpoint: Vec<String>,
+    /// Models that drive as one, their distances and waypoints averaged:
+    /// NAME=PATH,PATH,… (e.g. one recipe's training seeds); repeatable.
+    #[arg(long)]
+    ensemble: Vec<String>,
     /// Also drive the ground-truth predictor (checks the harness; needs no model).
     #[arg(long)]
     oracle: bool,
@@ -503,6 +507,9 @@ fn run(cli: Cli) -> Result<()> {
         bail!("--ablate needs a --checkpoint to ablate");
     }
     contenders.extend(ablated);
+    for e in &cli.ensemble {
+        contenders.push(Contender::ensemble(e)?);
+    }
     if cli.oracle {
         contenders.push(Contender {
             name: "oracle".into(),
@@ -520,7 +527,8 @@ fn run(cli: Cli) -> Result<()> {
     }
     if contenders.is_empty() {
         bail!(
-            "nothing to drive: give --checkpoint NAME=PATH (repeatable), --oracle or --misjudged F"
+            "nothing to drive: give --checkpoint NAME=PATH (repeatable), --ensemble, --oracle or \
+             --misjudged F"
         );
     }
     if cli.trials == 0 {

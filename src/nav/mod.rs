@@ -11,6 +11,7 @@
 pub mod args;
 pub mod cache;
 pub mod controller;
+pub mod ensemble;
 pub mod navigator;
 pub mod replay;
 pub mod topomap;
@@ -22,6 +23,7 @@ use serde::{Deserialize, Serialize};
 pub use args::NavArgs;
 pub use cache::{CacheStats, FeatureCache};
 pub use controller::{velocity_command, Velocity};
+pub use ensemble::Ensemble;
 pub use navigator::{
     action_history, candidate_window, select_subgoal, Context, Decision, Frame, Navigator, Pose2,
     Prediction, Predictor, StepOutcome, Subgoal,

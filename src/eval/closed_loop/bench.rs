@@ -12,7 +12,7 @@ use super::metrics::CellSummary;
 use super::oracle::RoutePredictor;
 use super::{run_cells, Cell, SimMap, TrialOptions, TrialResult};
 use crate::eval::load_checkpoint;
-use crate::nav::{Navigator, VistaPredictor};
+use crate::nav::{Ensemble, Navigator, VistaPredictor};
 use crate::sim::{Scenario, DEFAULT_HFOV_DEG};
 
 /// Who drives.
@@ -26,6 +26,19 @@ pub enum ContenderKind {
     Misjudged(f64),
     /// A checkpoint with half of its answer from the ground truth ([`Ablation`]).
     Ablated(PathBuf, Ablation),
+    /// Checkpoints driving as one, their answers averaged ([`Ensemble`]).
+    Ensemble(Vec<PathBuf>),
+}
+
+impl ContenderKind {
+    /// The checkpoint files this contender loads (none for the ground-truth predictors).
+    pub fn checkpoints(&self) -> Vec<&Path> {
+        match self {
+            ContenderKind::Checkpoint(p) | ContenderKind::Ablated(p, _) => vec![p.as_path()],
+            ContenderKind::Ensemble(ps) => ps.iter().map(PathBuf::as_path).collect(),
+            ContenderKind::Oracle | ContenderKind::Misjudged(_) => vec![],
+        }
+    }
 }
 
 #[derive(Debug, Clone, PartialEq)]
@@ -61,6 +74,26 @@ impl Contender {
         Ok(Self {
             name,
             kind: ContenderKind::Checkpoint(path),
+        })
+    }
+
+    /// `NAME=PATH,PATH,…`: checkpoints that drive as one ensemble.
+    pub fn ensemble(arg: &str) -> Result<Self> {
+        let Some((name, list)) = arg
+            .split_once('=')
+            .filter(|(n, l)| !n.is_empty() && !l.is_empty())
+        else {
+            bail!("--ensemble {arg:?}: expected NAME=PATH,PATH,...");
+        };
+        let paths: Vec<PathBuf> = list.split(',').map(PathBuf::from).collect();
+        for p in &paths {
+            if !p.is_file() {
+                bail!("--ensemble {name}: {}: no such file", p.display());
+            }
+        }
+        Ok(Self {
+            name: name.to_owned(),
+            kind: ContenderKind::Ensemble(paths),
         })
     }
 }
@@ -99,10 +132,7 @@ pub fn camera_hfov_deg(contenders: &[Contender], flag: Option<f64>) -> Result<f6
         return Ok(deg);
     }
     let mut found: Option<(f64, &Path)> = None;
-    for c in contenders {
-        let (ContenderKind::Checkpoint(p) | ContenderKind::Ablated(p, _)) = &c.kind else {
-            continue;
-        };
+    for p in contenders.iter().flat_map(|c| c.kind.checkpoints()) {
         let deg = trained_hfov_deg(p)?.unwrap_or(DEFAULT_HFOV_DEG);
         match found {
             Some((d, q)) if d != deg => bail!(
@@ -146,43 +176,61 @@ pub fn run_contender(
             factor,
         )
     };
+    let load = |path: &Path| -> Result<(VistaPredictor, usize, TrialOptions)> {
+        let (model, cfg, frames) = load_checkpoint(path, device)?;
+        let horizon = model.horizon();
+        let images = map.topomap()?.load_images(&frames)?;
+        let mut predictor =
+            VistaPredictor::new(model, &cfg, images, device.clone())?.with_int8(opts.int8);
+        predictor.precompute_map()?;
+        let opts = TrialOptions {
+            frames,
+            ..opts.clone()
+        };
+        Ok((predictor, horizon, opts))
+    };
+    let nav_cfg = first.nav_config(&opts.nav);
     let results = match &contender.kind {
-        ContenderKind::Checkpoint(path) | ContenderKind::Ablated(path, _) => {
-            let (model, cfg, frames) = load_checkpoint(path, device)?;
-            let horizon = model.horizon();
-            let images = map.topomap()?.load_images(&frames)?;
-            let mut predictor =
-                VistaPredictor::new(model, &cfg, images, device.clone())?.with_int8(opts.int8);
-            predictor.precompute_map()?;
-            let opts = TrialOptions {
-                frames,
-                ..opts.clone()
-            };
-            let nav_cfg = first.nav_config(&opts.nav);
-            match &contender.kind {
-                ContenderKind::Ablated(_, part) => {
-                    let oracle = ground_truth(1.0, horizon)?;
-                    let mut nav = Navigator::new(Ablated::new(predictor, oracle, *part)?, nav_cfg)?;
-                    run_cells(&mut nav, scenario, map, cells, trials, &opts, on_trial)
+        ContenderKind::Checkpoint(path) => {
+            let (predictor, _, opts) = load(path)?;
+            let mut nav = Navigator::new(predictor, nav_cfg)?;
+            run_cells(&mut nav, scenario, map, cells, trials, &opts, on_trial)
+        }
+        ContenderKind::Ablated(path, part) => {
+            let (predictor, horizon, opts) = load(path)?;
+            let oracle = ground_truth(1.0, horizon)?;
+            let mut nav = Navigator::new(Ablated::new(predictor, oracle, *part)?, nav_cfg)?;
+            run_cells(&mut nav, scenario, map, cells, trials, &opts, on_trial)
+        }
+        ContenderKind::Ensemble(paths) => {
+            let mut members = vec![];
+            let mut member_opts: Option<TrialOptions> = None;
+            for path in paths {
+                let (predictor, _, o) = load(path)?;
+                if let Some(first) = &member_opts {
+                    if first.frames != o.frames {
+                        bail!(
+                            "{}: its input frames ({:?}) differ from {}'s ({:?})",
+                            path.display(),
+                            o.frames,
+                            paths[0].display(),
+                            first.frames
+                        );
+                    }
                 }
-                _ => {
-                    let mut nav = Navigator::new(predictor, nav_cfg)?;
-                    run_cells(&mut nav, scenario, map, cells, trials, &opts, on_trial)
-                }
+                member_opts.get_or_insert(o);
+                members.push(predictor);
             }
+            let opts = member_opts.context("an ensemble needs at least one checkpoint")?;
+            let mut nav = Navigator::new(Ensemble::new(members)?, nav_cfg)?;
+            run_cells(&mut nav, scenario, map, cells, trials, &opts, on_trial)
         }
         ContenderKind::Oracle => {
-            let mut nav = Navigator::new(
-                ground_truth(1.0, ORACLE_HORIZON)?,
-                first.nav_config(&opts.nav),
-            )?;
+            let mut nav = Navigator::new(ground_truth(1.0, ORACLE_HORIZON)?, nav_cfg)?;
             run_cells(&mut nav, scenario, map, cells, trials, opts, on_trial)
         }
         ContenderKind::Misjudged(f) => {
-            let mut nav = Navigator::new(
-                ground_truth(*f, ORACLE_HORIZON)?,
-                first.nav_config(&opts.nav),
-            )?;
+            let mut nav = Navigator::new(ground_truth(*f, ORACLE_HORIZON)?, nav_cfg)?;
             run_cells(&mut nav, scenario, map, cells, trials, opts, on_trial)
         }
     };

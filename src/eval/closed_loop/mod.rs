@@ -126,6 +126,15 @@ pub trait SimPredictor: Predictor {
 
 impl SimPredictor for VistaPredictor {}
 
+impl<P: SimPredictor> SimPredictor for crate::nav::Ensemble<P> {
+    fn start_trial(&mut self) {
+        self.members_mut().iter_mut().for_each(|m| m.start_trial());
+    }
+    fn observe(&mut self, truth: &Truth<'_>) {
+        self.members_mut().iter_mut().for_each(|m| m.observe(truth));
+    }
+}
+
 /// Everything about a trial that is not the scenario, the cell or the predictor.
 #[derive(Debug, Clone)]
 pub struct TrialOptions {
