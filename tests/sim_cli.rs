@@ -6,7 +6,7 @@ use vista::data::frames::FrameSpec;
 
 use burn::tensor::Device;
 use vista::eval::closed_loop::{build_map, run_trial, Cell, TrialOptions};
-use vista::model::vista::VistaConfig;
+use vista::model::vista::{Vista, VistaConfig};
 use vista::model::weights::{write_safetensors, Precision};
 use vista::nav::{Navigator, VistaPredictor};
 use vista::sim::{Camera, Scenario, ScenarioKind};
@@ -16,6 +16,40 @@ fn sim(args: &[&str]) -> std::process::Output {
         .args(args)
         .output()
         .unwrap()
+}
+
+/// An untrained tiny model (32 × 32 input) written as a checkpoint in `dir`.
+fn tiny_checkpoint(dir: &std::path::Path) -> (std::path::PathBuf, Vista, VistaConfig) {
+    let ckpt = dir.join("tiny.safetensors");
+    let cfg = VistaConfig::tiny(32);
+    let model = cfg.init(&Device::flex());
+    let (tensors, meta) = model.to_safetensors_parts(&cfg);
+    write_safetensors(&ckpt, &tensors, &meta, Precision::F32).unwrap();
+    (ckpt, model, cfg)
+}
+
+/// One trial of `cell` on sharp_turn seed 0 with a 32 × 24 camera for `contenders`; the
+/// results.json it wrote.
+fn drive_tiny(contenders: &[&str], cell: &str, out_dir: &std::path::Path) -> serde_json::Value {
+    let mut args = contenders.to_vec();
+    let out = out_dir.to_str().unwrap();
+    args.extend([
+        "--scenario",
+        "sharp_turn",
+        "--cells",
+        cell,
+        "--trials",
+        "1",
+        "--width",
+        "32",
+        "--height",
+        "24",
+        "--out",
+        out,
+    ]);
+    let o = sim(&args);
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    serde_json::from_str(&std::fs::read_to_string(out_dir.join("results.json")).unwrap()).unwrap()
 }
 
 #[test]
@@ -153,36 +187,12 @@ fn bad_input_is_named() {
 #[test]
 fn a_checkpoint_drives_one_trial() {
     let dir = tempfile::tempdir().unwrap();
-    let ckpt = dir.path().join("tiny.safetensors");
-    let cfg = VistaConfig::tiny(32);
-    let model = cfg.init(&Device::flex());
-    let (tensors, meta) = model.to_safetensors_parts(&cfg);
-    write_safetensors(&ckpt, &tensors, &meta, Precision::F32).unwrap();
-    let out_dir = dir.path().join("out");
-    let out = sim(&[
-        "--checkpoint",
-        &format!("untrained={}", ckpt.display()),
-        "--scenario",
-        "sharp_turn",
-        "--cells",
+    let (ckpt, model, cfg) = tiny_checkpoint(dir.path());
+    let json = drive_tiny(
+        &["--checkpoint", &format!("untrained={}", ckpt.display())],
         "C",
-        "--trials",
-        "1",
-        "--width",
-        "32",
-        "--height",
-        "24",
-        "--out",
-        out_dir.to_str().unwrap(),
-    ]);
-    assert!(
-        out.status.success(),
-        "{}",
-        String::from_utf8_lossy(&out.stderr)
+        &dir.path().join("out"),
     );
-    let json: serde_json::Value =
-        serde_json::from_str(&std::fs::read_to_string(out_dir.join("results.json")).unwrap())
-            .unwrap();
     let run = &json["scenarios"][0]["runs"][0];
     assert_eq!(run["predictor"], "untrained");
     let t = &run["results"][0];
@@ -229,39 +239,18 @@ fn a_checkpoint_drives_one_trial() {
 #[test]
 fn an_ensemble_of_one_model_twice_drives_as_the_model() {
     let dir = tempfile::tempdir().unwrap();
-    let ckpt = dir.path().join("tiny.safetensors");
-    let cfg = VistaConfig::tiny(32);
-    let model = cfg.init(&Device::flex());
-    let (tensors, meta) = model.to_safetensors_parts(&cfg);
-    write_safetensors(&ckpt, &tensors, &meta, Precision::F32).unwrap();
-    let out_dir = dir.path().join("out");
+    let (ckpt, _, _) = tiny_checkpoint(dir.path());
     let c = ckpt.display();
-    let out = sim(&[
-        "--checkpoint",
-        &format!("solo={c}"),
-        "--ensemble",
-        &format!("pair={c},{c}"),
-        "--scenario",
-        "sharp_turn",
-        "--cells",
+    let json = drive_tiny(
+        &[
+            "--checkpoint",
+            &format!("solo={c}"),
+            "--ensemble",
+            &format!("pair={c},{c}"),
+        ],
         "A",
-        "--trials",
-        "1",
-        "--width",
-        "32",
-        "--height",
-        "24",
-        "--out",
-        out_dir.to_str().unwrap(),
-    ]);
-    assert!(
-        out.status.success(),
-        "{}",
-        String::from_utf8_lossy(&out.stderr)
+        &dir.path().join("out"),
     );
-    let json: serde_json::Value =
-        serde_json::from_str(&std::fs::read_to_string(out_dir.join("results.json")).unwrap())
-            .unwrap();
     let runs = &json["scenarios"][0]["runs"];
     assert_eq!(runs[0]["predictor"], "solo");
     assert_eq!(runs[1]["predictor"], "pair");

@@ -4,7 +4,8 @@
 //!   logic is testable with scripted distances and runs unchanged with the real model;
 //! - [`controller`]: the waypoint-to-velocity law the ViNT family deploys with;
 //! - [`cache`] and [`vista`]: the model-backed predictor, which encodes every camera frame and
-//!   every map node once instead of once per candidate per step as the authors' pipeline does.
+//!   every map node once instead of once per candidate per step as the authors' pipeline does;
+//! - [`ensemble`]: several predictors answering as one, their answers averaged.
 //!
 //! `nav` needs the model and a map, never the trainer or the data loaders.
 
