@@ -234,8 +234,8 @@ fn a_checkpoint_drives_one_trial() {
     assert!(r.ticks > cfg.context);
 }
 
-/// An ensemble of one model twice drives exactly as the model alone (the mean of equal answers
-/// is the answer), through the same CLI run and the same map.
+/// An ensemble of one model twice, averaging everything or only the distances, drives exactly
+/// as the model alone (the mean of equal answers is the answer), in one CLI run on one map.
 #[test]
 fn an_ensemble_of_one_model_twice_drives_as_the_model() {
     let dir = tempfile::tempdir().unwrap();
@@ -247,6 +247,8 @@ fn an_ensemble_of_one_model_twice_drives_as_the_model() {
             &format!("solo={c}"),
             "--ensemble",
             &format!("pair={c},{c}"),
+            "--ensemble-distance",
+            &format!("localizers={c},{c}"),
         ],
         "A",
         &dir.path().join("out"),
@@ -254,17 +256,20 @@ fn an_ensemble_of_one_model_twice_drives_as_the_model() {
     let runs = &json["scenarios"][0]["runs"];
     assert_eq!(runs[0]["predictor"], "solo");
     assert_eq!(runs[1]["predictor"], "pair");
-    let (a, b) = (&runs[0]["results"][0], &runs[1]["results"][0]);
-    for key in ["outcome", "ticks", "final_closest_node"] {
-        assert_eq!(a[key], b[key], "{key}");
-    }
-    let (pa, pb) = (a["path"].as_array().unwrap(), b["path"].as_array().unwrap());
-    assert!(pa.len() > 5, "{a}");
-    assert_eq!(pa.len(), pb.len());
-    for (p, q) in pa.iter().zip(pb) {
-        for i in 0..3 {
-            let (x, y) = (p[i].as_f64().unwrap(), q[i].as_f64().unwrap());
-            assert!((x - y).abs() < 1e-4, "{p} vs {q}");
+    assert_eq!(runs[2]["predictor"], "localizers");
+    let a = &runs[0]["results"][0];
+    for b in [&runs[1]["results"][0], &runs[2]["results"][0]] {
+        for key in ["outcome", "ticks", "final_closest_node"] {
+            assert_eq!(a[key], b[key], "{key}");
+        }
+        let (pa, pb) = (a["path"].as_array().unwrap(), b["path"].as_array().unwrap());
+        assert!(pa.len() > 5, "{a}");
+        assert_eq!(pa.len(), pb.len());
+        for (p, q) in pa.iter().zip(pb) {
+            for i in 0..3 {
+                let (x, y) = (p[i].as_f64().unwrap(), q[i].as_f64().unwrap());
+                assert!((x - y).abs() < 1e-4, "{p} vs {q}");
+            }
         }
     }
 }

@@ -24,7 +24,7 @@ use vista::eval::closed_loop::bench::{
 };
 use vista::eval::closed_loop::figure::{write_figure, Series};
 use vista::eval::closed_loop::{build_map, Cell, TrialOptions};
-use vista::nav::NavConfig;
+use vista::nav::{Averaged, NavConfig};
 use vista::sim::{Camera, Noise, RobotParams, Scenario, ScenarioKind, DEFAULT_HFOV_DEG};
 
 #[derive(Parser)]
@@ -45,6 +45,9 @@ struct Cli {
     /// NAME=PATH,PATH,… (e.g. one recipe's training seeds); repeatable.
     #[arg(long)]
     ensemble: Vec<String>,
+    /// The same, averaging only the distances: all members localize, the first one steers.
+    #[arg(long)]
+    ensemble_distance: Vec<String>,
     /// Also drive the ground-truth predictor (checks the harness; needs no model).
     #[arg(long)]
     oracle: bool,
@@ -508,7 +511,10 @@ fn run(cli: Cli) -> Result<()> {
     }
     contenders.extend(ablated);
     for e in &cli.ensemble {
-        contenders.push(Contender::ensemble(e)?);
+        contenders.push(Contender::ensemble(e, Averaged::Both)?);
+    }
+    for e in &cli.ensemble_distance {
+        contenders.push(Contender::ensemble(e, Averaged::Distances)?);
     }
     if cli.oracle {
         contenders.push(Contender {

@@ -7,9 +7,20 @@ use anyhow::{bail, Result};
 
 use super::navigator::{Context, Prediction, Predictor};
 
+/// Which part of the answer the members average.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Averaged {
+    /// Distances and waypoints.
+    Both,
+    /// Distances only: every member localizes, the first one steers. Tells whether a failing
+    /// ensemble loses its way in the localization or in the mean of disagreeing waypoints.
+    Distances,
+}
+
 /// Members that share the map and the context length; their predictions are averaged.
 pub struct Ensemble<P> {
     members: Vec<P>,
+    averaged: Averaged,
 }
 
 impl<P: Predictor> Ensemble<P> {
@@ -28,7 +39,16 @@ impl<P: Predictor> Ensemble<P> {
                 );
             }
         }
-        Ok(Self { members })
+        Ok(Self {
+            members,
+            averaged: Averaged::Both,
+        })
+    }
+
+    /// Average only what `averaged` names (see [`Averaged`]).
+    pub fn averaging(mut self, averaged: Averaged) -> Self {
+        self.averaged = averaged;
+        self
     }
 
     pub fn members(&self) -> &[P] {
@@ -49,8 +69,9 @@ impl<P: Predictor> Predictor for Ensemble<P> {
         self.members[0].num_nodes()
     }
 
-    /// Distance and every waypoint coordinate are the members' means; the heading's (cos, sin)
-    /// is renormalized, so it stays a unit vector when members disagree.
+    /// Distance and every waypoint coordinate are the members' means (the waypoints are the
+    /// first member's with [`Averaged::Distances`]); the heading's (cos, sin) is renormalized,
+    /// so it stays a unit vector when members disagree.
     fn predict(&mut self, context: &Context, candidates: &[usize]) -> Result<Vec<Prediction>> {
         let answers = self
             .members
@@ -89,6 +110,9 @@ impl<P: Predictor> Predictor for Ensemble<P> {
                             *a += v * scale;
                         }
                     }
+                }
+                if self.averaged == Averaged::Distances {
+                    waypoints.clone_from(&first.waypoints);
                 }
                 for w in &mut waypoints {
                     let norm = w[2].hypot(w[3]);
@@ -169,6 +193,18 @@ mod tests {
         for (got, want) in w.iter().zip([2.0, 0.5, h, h]) {
             assert!((got - want).abs() < 1e-6, "{w:?}");
         }
+    }
+
+    #[test]
+    fn averaging_distances_only_keeps_the_first_members_waypoints() {
+        let left = fixed(2.0, vec![[1.0, 1.0, 0.0, 1.0]]);
+        let ahead = fixed(6.0, vec![[3.0, 0.0, 1.0, 0.0]]);
+        let mut e = Ensemble::new(vec![left, ahead])
+            .unwrap()
+            .averaging(Averaged::Distances);
+        let out = e.predict(&context(), &[1]).unwrap();
+        assert!((out[0].distance - 5.0).abs() < 1e-6, "(3 + 7) / 2");
+        assert_eq!(out[0].waypoints, vec![[1.0, 1.0, 0.0, 1.0]]);
     }
 
     #[test]

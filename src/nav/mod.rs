@@ -24,7 +24,7 @@ use serde::{Deserialize, Serialize};
 pub use args::NavArgs;
 pub use cache::{CacheStats, FeatureCache};
 pub use controller::{velocity_command, Velocity};
-pub use ensemble::Ensemble;
+pub use ensemble::{Averaged, Ensemble};
 pub use navigator::{
     action_history, candidate_window, select_subgoal, Context, Decision, Frame, Navigator, Pose2,
     Prediction, Predictor, StepOutcome, Subgoal,

@@ -12,7 +12,7 @@ use super::metrics::CellSummary;
 use super::oracle::RoutePredictor;
 use super::{run_cells, Cell, SimMap, TrialOptions, TrialResult};
 use crate::eval::load_checkpoint;
-use crate::nav::{Ensemble, Navigator, VistaPredictor};
+use crate::nav::{Averaged, Ensemble, Navigator, VistaPredictor};
 use crate::sim::{Scenario, DEFAULT_HFOV_DEG};
 
 /// Who drives.
@@ -26,8 +26,9 @@ pub enum ContenderKind {
     Misjudged(f64),
     /// A checkpoint with half of its answer from the ground truth ([`Ablation`]).
     Ablated(PathBuf, Ablation),
-    /// Checkpoints driving as one, their answers averaged ([`Ensemble`]).
-    Ensemble(Vec<PathBuf>),
+    /// Checkpoints driving as one, their answers (or only their distances) averaged
+    /// ([`Ensemble`]).
+    Ensemble(Vec<PathBuf>, Averaged),
 }
 
 impl ContenderKind {
@@ -35,7 +36,7 @@ impl ContenderKind {
     pub fn checkpoints(&self) -> Vec<&Path> {
         match self {
             ContenderKind::Checkpoint(p) | ContenderKind::Ablated(p, _) => vec![p.as_path()],
-            ContenderKind::Ensemble(ps) => ps.iter().map(PathBuf::as_path).collect(),
+            ContenderKind::Ensemble(ps, _) => ps.iter().map(PathBuf::as_path).collect(),
             ContenderKind::Oracle | ContenderKind::Misjudged(_) => vec![],
         }
     }
@@ -77,8 +78,9 @@ impl Contender {
         })
     }
 
-    /// `NAME=PATH,PATH,…`: checkpoints that drive as one ensemble.
-    pub fn ensemble(arg: &str) -> Result<Self> {
+    /// `NAME=PATH,PATH,…`: checkpoints that drive as one ensemble, averaging what `averaged`
+    /// names.
+    pub fn ensemble(arg: &str, averaged: Averaged) -> Result<Self> {
         let Some((name, list)) = arg
             .split_once('=')
             .filter(|(n, l)| !n.is_empty() && !l.is_empty())
@@ -93,7 +95,7 @@ impl Contender {
         }
         Ok(Self {
             name: name.to_owned(),
-            kind: ContenderKind::Ensemble(paths),
+            kind: ContenderKind::Ensemble(paths, averaged),
         })
     }
 }
@@ -202,7 +204,7 @@ pub fn run_contender(
             let mut nav = Navigator::new(Ablated::new(predictor, oracle, *part)?, nav_cfg)?;
             run_cells(&mut nav, scenario, map, cells, trials, &opts, on_trial)
         }
-        ContenderKind::Ensemble(paths) => {
+        ContenderKind::Ensemble(paths, averaged) => {
             let mut members = vec![];
             let mut member_opts: Option<TrialOptions> = None;
             for path in paths {
@@ -222,7 +224,7 @@ pub fn run_contender(
                 members.push(predictor);
             }
             let opts = member_opts.context("an ensemble needs at least one checkpoint")?;
-            let mut nav = Navigator::new(Ensemble::new(members)?, nav_cfg)?;
+            let mut nav = Navigator::new(Ensemble::new(members)?.averaging(*averaged), nav_cfg)?;
             run_cells(&mut nav, scenario, map, cells, trials, &opts, on_trial)
         }
         ContenderKind::Oracle => {
