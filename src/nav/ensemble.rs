@@ -51,10 +51,6 @@ impl<P: Predictor> Ensemble<P> {
         self
     }
 
-    pub fn members(&self) -> &[P] {
-        &self.members
-    }
-
     pub fn members_mut(&mut self) -> &mut [P] {
         &mut self.members
     }
@@ -69,9 +65,9 @@ impl<P: Predictor> Predictor for Ensemble<P> {
         self.members[0].num_nodes()
     }
 
-    /// Distance and every waypoint coordinate are the members' means (the waypoints are the
-    /// first member's with [`Averaged::Distances`]); the heading's (cos, sin) is renormalized,
-    /// so it stays a unit vector when members disagree.
+    /// Distance and every waypoint coordinate are the members' means, the heading's (cos, sin)
+    /// renormalized so it stays a unit vector when members disagree; with
+    /// [`Averaged::Distances`] the waypoints are the first member's as it gave them.
     fn predict(&mut self, context: &Context, candidates: &[usize]) -> Result<Vec<Prediction>> {
         let answers = self
             .members
@@ -81,16 +77,7 @@ impl<P: Predictor> Predictor for Ensemble<P> {
         let scale = 1.0 / answers.len() as f32;
         (0..candidates.len())
             .map(|c| {
-                let first = answers[0].get(c);
-                let Some(first) = first else {
-                    bail!(
-                        "ensemble member 0 answered fewer than {} candidates",
-                        candidates.len()
-                    );
-                };
-                let horizon = first.waypoints.len();
-                let mut distance = 0.0;
-                let mut waypoints = vec![[0.0f32; 4]; horizon];
+                let mut preds = Vec::with_capacity(answers.len());
                 for (i, answer) in answers.iter().enumerate() {
                     let Some(p) = answer.get(c) else {
                         bail!(
@@ -98,31 +85,24 @@ impl<P: Predictor> Predictor for Ensemble<P> {
                             candidates.len()
                         );
                     };
-                    if p.waypoints.len() != horizon {
-                        bail!(
-                            "ensemble member {i} predicts {} waypoints, member 0 {horizon}",
-                            p.waypoints.len()
-                        );
-                    }
-                    distance += p.distance * scale;
-                    for (acc, w) in waypoints.iter_mut().zip(&p.waypoints) {
-                        for (a, v) in acc.iter_mut().zip(w) {
-                            *a += v * scale;
-                        }
-                    }
+                    preds.push(p);
                 }
-                if self.averaged == Averaged::Distances {
-                    waypoints.clone_from(&first.waypoints);
+                let horizon = preds[0].waypoints.len();
+                if let Some((i, p)) = preds
+                    .iter()
+                    .enumerate()
+                    .find(|(_, p)| p.waypoints.len() != horizon)
+                {
+                    bail!(
+                        "ensemble member {i} predicts {} waypoints, member 0 {horizon}",
+                        p.waypoints.len()
+                    );
                 }
-                for w in &mut waypoints {
-                    let norm = w[2].hypot(w[3]);
-                    if norm > 1e-6 {
-                        w[2] /= norm;
-                        w[3] /= norm;
-                    } else {
-                        (w[2], w[3]) = (1.0, 0.0);
-                    }
-                }
+                let distance = preds.iter().map(|p| p.distance * scale).sum();
+                let waypoints = match self.averaged {
+                    Averaged::Distances => preds[0].waypoints.clone(),
+                    Averaged::Both => mean_waypoints(&preds, horizon, scale),
+                };
                 Ok(Prediction {
                     distance,
                     waypoints,
@@ -130,6 +110,28 @@ impl<P: Predictor> Predictor for Ensemble<P> {
             })
             .collect()
     }
+}
+
+/// The members' mean waypoints, each heading's (cos, sin) renormalized.
+fn mean_waypoints(preds: &[&Prediction], horizon: usize, scale: f32) -> Vec<[f32; 4]> {
+    let mut waypoints = vec![[0.0f32; 4]; horizon];
+    for p in preds {
+        for (acc, w) in waypoints.iter_mut().zip(&p.waypoints) {
+            for (a, v) in acc.iter_mut().zip(w) {
+                *a += v * scale;
+            }
+        }
+    }
+    for w in &mut waypoints {
+        let norm = w[2].hypot(w[3]);
+        if norm > 1e-6 {
+            w[2] /= norm;
+            w[3] /= norm;
+        } else {
+            (w[2], w[3]) = (1.0, 0.0);
+        }
+    }
+    waypoints
 }
 
 #[cfg(test)]
