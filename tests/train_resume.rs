@@ -430,6 +430,39 @@ fn a_step_split_over_threads_matches_the_one_thread_step() {
     }
 }
 
+/// `train.shards` fixes the split: the step's losses and gradients are then bit-identical on
+/// any number of threads, where one shard per thread sums in another order (so a run's weights
+/// would depend on the machine's core count).
+#[test]
+fn a_fixed_shard_count_gives_the_same_bits_on_any_thread_count() {
+    let _rng = BURN_RNG.lock().unwrap_or_else(|e| e.into_inner());
+    let dir = tempfile::tempdir().unwrap();
+    let (device, batch, cfg) = one_step_setup(dir.path());
+    let run = |threads, shards| {
+        let mut c = cfg.clone();
+        c.train.threads = threads;
+        c.train.shards = shards;
+        fresh(&c, &device).micro_step(&batch, 0).unwrap()
+    };
+    let bits = |(loss, grads): &(vista::train::loss::LossOutput, vista::train::optim::GradMap)| {
+        let host = |t: &Tensor<1>| t.to_data().try_into_vec_as::<f32>().unwrap();
+        let mut v: Vec<u32> = host(&loss.total).iter().map(|x| x.to_bits()).collect();
+        for g in grads.values() {
+            v.extend(host(g).iter().map(|x| x.to_bits()));
+        }
+        v
+    };
+    let want = bits(&run(1, 3));
+    for threads in [2, 3] {
+        assert!(
+            bits(&run(threads, 3)) == want,
+            "{threads} threads, 3 shards"
+        );
+    }
+    // The test can tell: another split rounds differently somewhere.
+    assert!(bits(&run(1, 1)) != want, "1 shard gave the 3-shard bits");
+}
+
 /// `loss.turn_weight`: the step is the paper's step on the turn-weighted mask, it changes the
 /// action loss, and split over threads it still gives the one-thread step (the shards' shares
 /// come from the weighted mask).

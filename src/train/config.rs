@@ -97,6 +97,10 @@ pub struct LoopSection {
     /// see `Trainer::micro_step`). 0 = [`crate::backend::compute_threads`] (every core, or
     /// `VISTA_THREADS`); 1 = one thread, which also makes dropout reproducible.
     pub threads: usize,
+    /// Row shards per micro-batch, run on `threads` threads; 0 = one per thread. The shards'
+    /// sums are exact in real numbers but not in floats, so the trained weights depend on the
+    /// shard count: fixing it makes a run give the same weights on any number of cores.
+    pub shards: usize,
 }
 
 impl Default for TrainConfig {
@@ -157,6 +161,7 @@ impl Default for LoopSection {
             log_every: 1,
             feature_cache_bytes: 0,
             threads: 0,
+            shards: 0,
         }
     }
 }
@@ -346,4 +351,5 @@ pub const RESUME_FREE_FIELDS: &[&str] = &[
     "data.loader.cache_bytes",
     "train.feature_cache_bytes",
     "train.threads",
+    "train.shards",
 ];

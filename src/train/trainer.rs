@@ -149,8 +149,10 @@ pub struct Trainer {
     run_dir: PathBuf,
     /// The frozen encoder's tokens per frame (`train.feature_cache_bytes`).
     features: Option<std::sync::Arc<FrameFeatures>>,
-    /// Shards per micro-batch (`train.threads`, resolved).
-    threads: usize,
+    /// Row shards per micro-batch (`train.shards`, resolved).
+    shards: usize,
+    /// Runs the shards on `train.threads` threads (None: one thread, the caller's).
+    pool: Option<std::sync::Arc<rayon::ThreadPool>>,
 }
 
 impl Trainer {
@@ -158,6 +160,10 @@ impl Trainer {
     /// by the caller through `model`), empty optimizer.
     pub fn new(config: TrainConfig, model: Vista, device: Device) -> Self {
         let run_dir = config.run_dir();
+        let threads = match config.train.threads {
+            0 => crate::backend::compute_threads(&device),
+            n => n,
+        };
         // Shards copy the model (`micro_step`): its lazy parameters must exist before.
         weights::initialize(&model);
         Self {
@@ -170,10 +176,18 @@ impl Trainer {
                 best_val_loss: None,
                 val_loss: None,
             },
-            threads: match config.train.threads {
-                0 => crate::backend::compute_threads(&device),
+            shards: match config.train.shards {
+                0 => threads,
                 n => n,
             },
+            pool: (threads > 1).then(|| {
+                std::sync::Arc::new(
+                    rayon::ThreadPoolBuilder::new()
+                        .num_threads(threads)
+                        .build()
+                        .expect("a thread pool for the training shards"),
+                )
+            }),
             features: (config.train.feature_cache_bytes > 0)
                 .then(|| std::sync::Arc::new(FrameFeatures::new(config.train.feature_cache_bytes))),
             config,
@@ -392,8 +406,9 @@ impl Trainer {
     /// One micro-batch's forward and backward; returns its losses and gradients. A frozen
     /// encoder runs outside the autodiff graph, so no backward pass goes through it.
     ///
-    /// On a CPU the rows are split over `train.threads` threads (data parallel: each shard's
-    /// forward and backward on its own thread, losses and gradients summed), because Burn's
+    /// On a CPU the rows are split into `train.shards` shards run on `train.threads` threads
+    /// (data parallel: each shard's forward and backward on a thread of its own, losses and
+    /// gradients summed in row order), because Burn's
     /// CPU ops each run on one thread ([`crate::model::vista::sharded`]). Rows are independent
     /// and the sum's order is fixed, so the result does not depend on timing, except for
     /// dropout: its masks come from Burn's one device RNG, which the shards then draw from in
@@ -416,7 +431,7 @@ impl Trainer {
             _ => batch,
         };
         let n = batch.len();
-        let ranges = crate::model::vista::row_shards(n, self.threads);
+        let ranges = crate::model::vista::row_shards(n, self.shards);
         if ranges.len() == 1 {
             return self.shard_step(&self.model, batch, scale, (1.0, 1.0));
         }
@@ -428,18 +443,22 @@ impl Trainer {
             mask[r.clone()].iter().map(|&m| m as f64).sum::<f64>() + 0.01 * r.len() as f64
         };
         let whole = denom(&(0..n));
-        use rayon::prelude::*;
-        let parts: Vec<anyhow::Result<(LossOutput, GradMap)>> = ranges
-            .into_par_iter()
-            .map(|r| {
-                let w = (denom(&r) / whole, r.len() as f64 / n as f64);
-                let part = batch.rows(r);
-                // A model of its own: fresh autodiff leaves over the same weights, so the
-                // shards' graphs never meet.
-                let model = self.model.valid().train();
-                self.shard_step(&model, &part, scale, w)
-            })
-            .collect();
+        let run = |r: std::ops::Range<usize>| {
+            let w = (denom(&r) / whole, r.len() as f64 / n as f64);
+            let part = batch.rows(r);
+            // A model of its own: fresh autodiff leaves over the same weights, so the
+            // shards' graphs never meet.
+            let model = self.model.valid().train();
+            self.shard_step(&model, &part, scale, w)
+        };
+        // Collected in row order whichever thread ran a shard, so the sums below are too.
+        let parts: Vec<anyhow::Result<(LossOutput, GradMap)>> = match &self.pool {
+            Some(pool) => {
+                use rayon::prelude::*;
+                pool.install(|| ranges.into_par_iter().map(run).collect())
+            }
+            None => ranges.into_iter().map(run).collect(),
+        };
         let mut grads = GradMap::new();
         let mut loss: Option<LossOutput> = None;
         for part in parts {
