@@ -273,3 +273,56 @@ fn an_ensemble_of_one_model_twice_drives_as_the_model() {
         }
     }
 }
+
+/// `--tick-log` keeps every navigator step: one record per step after the warm-up, each with
+/// its candidates' answers, the true pose of the path at that tick, and (for the oracle, whose
+/// distances are the true ones) a belief that stays with the node nearest to the robot.
+#[test]
+fn the_tick_log_records_every_step_against_the_truth() {
+    let dir = tempfile::tempdir().unwrap();
+    let json = drive_tiny(&["--oracle", "--tick-log"], "A", &dir.path().join("out"));
+    let trial = &json["scenarios"][0]["runs"][0]["results"][0];
+    assert_eq!(trial["outcome"], "success");
+    let log = trial["tick_log"].as_array().unwrap();
+    let ticks = trial["ticks"].as_u64().unwrap() as usize;
+    let first = log[0]["tick"].as_u64().unwrap() as usize;
+    assert!(first > 0, "the warm-up steps are not logged");
+    assert_eq!(
+        log.len(),
+        ticks - first,
+        "one record per step after the warm-up"
+    );
+    let path = trial["path"].as_array().unwrap();
+    let f = |v: &serde_json::Value| v.as_f64().unwrap();
+    for (i, r) in log.iter().enumerate() {
+        let tick = r["tick"].as_u64().unwrap() as usize;
+        assert_eq!(tick, first + i);
+        let [a, b] = [0, 1].map(|j| r["window"][j].as_u64().unwrap() as usize);
+        let sub = r["subgoal"].as_u64().unwrap() as usize;
+        assert!((a..=b).contains(&sub), "{r}");
+        assert_eq!(r["distances"].as_array().unwrap().len(), b - a + 1);
+        assert_eq!(r["waypoints"].as_array().unwrap().len(), b - a + 1);
+        // The oracle's distance is the true one: ‖offset‖ / φ (φ = 0.1 m in cell A).
+        let offsets = r["node_offsets_m"].as_array().unwrap();
+        assert_eq!(offsets.len(), b - a + 1);
+        for (o, d) in offsets.iter().zip(r["distances"].as_array().unwrap()) {
+            let norm = f(&o[0]).hypot(f(&o[1]));
+            assert!((norm / 0.1 - f(d)).abs() < 1e-2 * f(d).max(1.0), "{o} {d}");
+        }
+        for j in 0..3 {
+            assert!((f(&r["pose"][j]) - f(&path[tick][j])).abs() < 1e-6, "{r}");
+        }
+        let (n, truth) = (
+            r["closest_after"].as_i64().unwrap(),
+            r["nearest_node"].as_i64().unwrap(),
+        );
+        assert!(
+            (n - truth).abs() <= 2,
+            "belief {n}, nearest node {truth}: {r}"
+        );
+        assert!((0.0..=0.4 + 1e-6).contains(&f(&r["command"][0])), "{r}");
+    }
+    // Without the flag nothing is logged.
+    let plain = drive_tiny(&["--oracle"], "A", &dir.path().join("plain"));
+    assert!(plain["scenarios"][0]["runs"][0]["results"][0]["tick_log"].is_null());
+}

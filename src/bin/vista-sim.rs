@@ -119,6 +119,11 @@ struct Cli {
     /// Run the checkpoints' decoder linear layers in int8 (AVX-512 VNNI).
     #[arg(long)]
     int8: bool,
+    /// Also write every navigator step into results.json (`tick_log` per trial: true pose,
+    /// nearest node, belief, each candidate's distance and waypoint, command), to see where
+    /// and why a model goes wrong.
+    #[arg(long)]
+    tick_log: bool,
 }
 
 #[derive(clap::Subcommand)]
@@ -482,6 +487,7 @@ fn options(cli: &Cli, hfov_deg: f64) -> Result<TrialOptions> {
         success_radius_m: cli.success_radius,
         timeout_factor: cli.timeout_factor,
         int8: cli.int8,
+        keep_ticks: cli.tick_log,
         ..TrialOptions::default()
     };
     opts.validate()?;

@@ -156,6 +156,10 @@ pub struct Decision {
     pub window: RangeInclusive<usize>,
     /// Predicted normalized distance per candidate, in window order.
     pub distances: Vec<f32>,
+    /// Waypoint w of every candidate's prediction (normalized), in window order: what the
+    /// robot would have been told with each node as the subgoal, which shows whether the
+    /// waypoints follow the goal image at all.
+    pub candidate_waypoints: Vec<[f32; 4]>,
     pub subgoal: Subgoal,
     /// Waypoint w of the subgoal's prediction as predicted (normalized).
     pub waypoint_normalized: [f32; 4],
@@ -330,14 +334,18 @@ impl<P: Predictor> Navigator<P> {
             self.config.close_threshold,
             self.goal,
         )?;
-        let wps = &preds[subgoal.slot].waypoints;
         let w = self.config.waypoint_index;
-        let Some(&wn) = wps.get(w) else {
+        let candidate_waypoints = preds
+            .iter()
+            .map(|p| p.waypoints.get(w).copied())
+            .collect::<Option<Vec<_>>>();
+        let Some(candidate_waypoints) = candidate_waypoints else {
             bail!(
                 "waypoint_index {w} is out of range: the model predicts {} waypoints (0-based index)",
-                wps.len()
+                preds.iter().map(|p| p.waypoints.len()).min().unwrap_or(0)
             );
         };
+        let wn = candidate_waypoints[subgoal.slot];
         let waypoint = [wn[0] * phi, wn[1] * phi, wn[2], wn[3]];
         let command = if self.config.one_step_waypoint {
             let steps = (w + 1) as f32;
@@ -359,6 +367,7 @@ impl<P: Predictor> Navigator<P> {
             previous_closest,
             window,
             distances,
+            candidate_waypoints,
             subgoal,
             waypoint_normalized: wn,
             waypoint,

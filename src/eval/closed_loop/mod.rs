@@ -33,8 +33,8 @@ use anyhow::{Context as _, Result};
 use serde::Serialize;
 
 use crate::data::frames::FrameSpec;
-use crate::geometry::{distance, Point};
-use crate::nav::{NavConfig, Navigator, Pose2, Predictor, StepOutcome, VistaPredictor};
+use crate::geometry::{distance, to_local, Point};
+use crate::nav::{Decision, NavConfig, Navigator, Pose2, Predictor, StepOutcome, VistaPredictor};
 use crate::sim::{render, Camera, Pose, Robot, RobotParams, Scenario, World};
 use metrics::{classify, Outcome, StopReason};
 
@@ -158,6 +158,8 @@ pub struct TrialOptions {
     pub ptn_radii_m: Vec<f64>,
     /// Keep the poses of every tick in the result (for figures and JSON).
     pub keep_path: bool,
+    /// Keep every navigator step's decision in the result ([`TickRecord`]).
+    pub keep_ticks: bool,
     /// Checkpoints run their decoder's linear layers in int8 ([`crate::model::int8`]).
     pub int8: bool,
 }
@@ -178,6 +180,7 @@ impl Default for TrialOptions {
             ptn_spacing_m: 0.5,
             ptn_radii_m: vec![2.0, 0.5],
             keep_path: true,
+            keep_ticks: false,
             int8: false,
         }
     }
@@ -245,6 +248,35 @@ pub struct TrialResult {
     pub step_ms_mean: f64,
     /// True pose `[x, y, yaw]` at every tick, the collision pose last (empty unless kept).
     pub path: Vec<[f32; 3]>,
+    /// Every navigator step after the warm-up ([`TrialOptions::keep_ticks`]).
+    #[serde(skip_serializing_if = "Vec::is_empty")]
+    pub tick_log: Vec<TickRecord>,
+}
+
+/// One navigator step of a trial, to read why the robot went where it went: the model's belief
+/// next to the ground truth, and what each candidate node would have commanded.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct TickRecord {
+    pub tick: usize,
+    pub time_s: f64,
+    /// True pose `[x, y, yaw]` when the frame was taken.
+    pub pose: [f32; 3],
+    /// The map node nearest to the true position: the ground truth for the belief n.
+    pub nearest_node: usize,
+    /// n before and after the step.
+    pub closest_before: usize,
+    pub closest_after: usize,
+    /// The candidate nodes, first and last.
+    pub window: [usize; 2],
+    /// Per candidate: the predicted normalized distance and waypoint w (normalized, robot
+    /// frame: x forward, y left).
+    pub distances: Vec<f32>,
+    pub waypoints: Vec<[f32; 4]>,
+    /// Per candidate: where its node truly lies in the robot frame, metres (x forward, y left).
+    pub node_offsets_m: Vec<[f32; 2]>,
+    pub subgoal: usize,
+    /// The command: v (m/s) and ω (rad/s).
+    pub command: [f32; 2],
 }
 
 /// Renders the view from `pose` and prepares it as the model's input (crop, resize, normalize),
@@ -320,6 +352,8 @@ pub fn run_trial<P: SimPredictor>(
     });
     let mut door_closed = door.is_some();
     let (mut wraps, mut ticks, mut step_s) = (0usize, 0usize, 0.0f64);
+    let nodes = map.node_positions();
+    let mut tick_log = vec![];
     let stop = loop {
         let t = robot.time();
         let pose = robot.pose();
@@ -369,6 +403,9 @@ pub fn run_trial<P: SimPredictor>(
         let (v, omega, goal) = match outcome {
             StepOutcome::Warmup { .. } => (0.0, 0.0, false),
             StepOutcome::Navigate(d) => {
+                if opts.keep_ticks {
+                    tick_log.push(tick_record(&d, ticks - 1, t, pose, &nodes));
+                }
                 (d.velocity.v as f64, d.velocity.omega as f64, d.reached_goal)
             }
         };
@@ -427,7 +464,33 @@ pub fn run_trial<P: SimPredictor>(
         wall_s: wall.elapsed().as_secs_f64(),
         step_ms_mean: step_s * 1e3 / ticks.max(1) as f64,
         path: poses,
+        tick_log,
     })
+}
+
+fn tick_record(d: &Decision, tick: usize, time_s: f64, pose: Pose, nodes: &[Point]) -> TickRecord {
+    let here = [pose.x, pose.y];
+    let nearest_node = (0..nodes.len())
+        .min_by(|&a, &b| distance(here, nodes[a]).total_cmp(&distance(here, nodes[b])))
+        .unwrap_or(0);
+    TickRecord {
+        tick,
+        time_s,
+        pose: [pose.x as f32, pose.y as f32, pose.yaw as f32],
+        nearest_node,
+        closest_before: d.previous_closest,
+        closest_after: d.subgoal.closest_node,
+        window: [*d.window.start(), *d.window.end()],
+        distances: d.distances.clone(),
+        waypoints: d.candidate_waypoints.clone(),
+        node_offsets_m: d
+            .window
+            .clone()
+            .map(|i| to_local(here, pose.yaw, nodes[i]).map(|v| v as f32))
+            .collect(),
+        subgoal: d.subgoal.node,
+        command: [d.velocity.v, d.velocity.omega],
+    }
 }
 
 /// Every trial of `scenario` in each of `cells` with one navigator, `on_trial` after each.
