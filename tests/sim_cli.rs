@@ -280,7 +280,39 @@ fn an_ensemble_of_one_model_twice_drives_as_the_model() {
 #[test]
 fn the_tick_log_records_every_step_against_the_truth() {
     let dir = tempfile::tempdir().unwrap();
-    let json = drive_tiny(&["--oracle", "--tick-log"], "A", &dir.path().join("out"));
+    let out_dir = dir.path().join("out");
+    let o = sim(&[
+        "--oracle",
+        "--tick-log",
+        "--scenario",
+        "sharp_turn",
+        "--cells",
+        "A",
+        "--trials",
+        "1",
+        "--width",
+        "32",
+        "--height",
+        "24",
+        "--out",
+        out_dir.to_str().unwrap(),
+    ]);
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    // The oracle's waypoints are the route ahead, the same for every candidate: they follow
+    // the route, not each node, and the summary says so with numbers, not n/a.
+    let stdout = String::from_utf8_lossy(&o.stdout);
+    assert!(
+        stdout.contains("sharp_turn: goal following, from the tick logs"),
+        "{stdout}"
+    );
+    let line = stdout
+        .lines()
+        .find(|l| l.contains("oracle: waypoint towards"))
+        .unwrap();
+    assert!(!line.contains("n/a"), "{line}");
+    let json: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(out_dir.join("results.json")).unwrap())
+            .unwrap();
     let trial = &json["scenarios"][0]["runs"][0]["results"][0];
     assert_eq!(trial["outcome"], "success");
     let log = trial["tick_log"].as_array().unwrap();

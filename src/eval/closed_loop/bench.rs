@@ -10,6 +10,7 @@ use serde::Serialize;
 use super::ablation::{Ablated, Ablation};
 use super::metrics::CellSummary;
 use super::oracle::RoutePredictor;
+use super::ticks::GoalFollowing;
 use super::{run_cells, Cell, SimMap, TrialOptions, TrialResult};
 use crate::eval::load_checkpoint;
 use crate::nav::{Averaged, Ensemble, Navigator, VistaPredictor};
@@ -296,9 +297,26 @@ impl ScenarioReport {
         }
     }
 
-    /// The text tables (see [`super::metrics::tables`]).
+    /// The text tables (see [`super::metrics::tables`]), and with tick logs how far each
+    /// contender's waypoints follow the goal ([`super::ticks::GoalFollowing`]).
     pub fn tables(&self) -> String {
-        super::metrics::tables(&self.scenario, &self.summaries)
+        let mut out = super::metrics::tables(&self.scenario, &self.summaries);
+        let logged: Vec<&ContenderRun> = self
+            .runs
+            .iter()
+            .filter(|r| r.results.iter().any(|t| !t.tick_log.is_empty()))
+            .collect();
+        if !logged.is_empty() {
+            out.push_str(&format!(
+                "\n{}: goal following, from the tick logs\n",
+                self.scenario
+            ));
+            for run in logged {
+                let g = GoalFollowing::new(run.results.iter().flat_map(|t| &t.tick_log));
+                out.push_str(&format!("  {}\n", g.line(&run.predictor)));
+            }
+        }
+        out
     }
 }
 

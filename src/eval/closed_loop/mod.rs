@@ -12,6 +12,7 @@
 //! - [`ablation`]: a model with its distances or its waypoints from the ground truth;
 //! - [`dagger`]: the expert's drives from the states a model drove into, as training data;
 //! - [`metrics`]: outcomes, path length and PTN, and the text tables;
+//! - [`ticks`]: the per-step log of a trial, and how far its waypoints follow the goal;
 //! - [`figure`]: the trajectory figure;
 //! - [`bench`]: contenders × cells × trials, as `vista-sim` runs them.
 //!
@@ -24,6 +25,7 @@ pub mod figure;
 pub mod map;
 pub mod metrics;
 pub mod oracle;
+pub mod ticks;
 
 use std::path::Path;
 use std::sync::Arc;
@@ -33,13 +35,14 @@ use anyhow::{Context as _, Result};
 use serde::Serialize;
 
 use crate::data::frames::FrameSpec;
-use crate::geometry::{distance, to_local, Point};
-use crate::nav::{Decision, NavConfig, Navigator, Pose2, Predictor, StepOutcome, VistaPredictor};
+use crate::geometry::{distance, Point};
+use crate::nav::{NavConfig, Navigator, Pose2, Predictor, StepOutcome, VistaPredictor};
 use crate::sim::{render, Camera, Pose, Robot, RobotParams, Scenario, World};
 use metrics::{classify, Outcome, StopReason};
 
 pub use map::{build_map, SimMap};
 pub use metrics::{CellSummary, TrialMetrics};
+pub use ticks::TickRecord;
 
 /// One deployment setting of the step-size experiment: v_max and f_ctrl, hence φ_deploy.
 #[derive(Debug, Clone, PartialEq, Serialize)]
@@ -253,32 +256,6 @@ pub struct TrialResult {
     pub tick_log: Vec<TickRecord>,
 }
 
-/// One navigator step of a trial, to read why the robot went where it went: the model's belief
-/// next to the ground truth, and what each candidate node would have commanded.
-#[derive(Debug, Clone, PartialEq, Serialize)]
-pub struct TickRecord {
-    pub tick: usize,
-    pub time_s: f64,
-    /// True pose `[x, y, yaw]` when the frame was taken.
-    pub pose: [f32; 3],
-    /// The map node nearest to the true position: the ground truth for the belief n.
-    pub nearest_node: usize,
-    /// n before and after the step.
-    pub closest_before: usize,
-    pub closest_after: usize,
-    /// The candidate nodes, first and last.
-    pub window: [usize; 2],
-    /// Per candidate: the predicted normalized distance and waypoint w (normalized, robot
-    /// frame: x forward, y left).
-    pub distances: Vec<f32>,
-    pub waypoints: Vec<[f32; 4]>,
-    /// Per candidate: where its node truly lies in the robot frame, metres (x forward, y left).
-    pub node_offsets_m: Vec<[f32; 2]>,
-    pub subgoal: usize,
-    /// The command: v (m/s) and ω (rad/s).
-    pub command: [f32; 2],
-}
-
 /// Renders the view from `pose` and prepares it as the model's input (crop, resize, normalize),
 /// optionally through JPEG first.
 fn camera_frame(world: &World, pose: Pose, opts: &TrialOptions) -> Result<Arc<[f32]>> {
@@ -404,7 +381,7 @@ pub fn run_trial<P: SimPredictor>(
             StepOutcome::Warmup { .. } => (0.0, 0.0, false),
             StepOutcome::Navigate(d) => {
                 if opts.keep_ticks {
-                    tick_log.push(tick_record(&d, ticks - 1, t, pose, &nodes));
+                    tick_log.push(ticks::record(&d, ticks - 1, t, pose, &nodes));
                 }
                 (d.velocity.v as f64, d.velocity.omega as f64, d.reached_goal)
             }
@@ -466,31 +443,6 @@ pub fn run_trial<P: SimPredictor>(
         path: poses,
         tick_log,
     })
-}
-
-fn tick_record(d: &Decision, tick: usize, time_s: f64, pose: Pose, nodes: &[Point]) -> TickRecord {
-    let here = [pose.x, pose.y];
-    let nearest_node = (0..nodes.len())
-        .min_by(|&a, &b| distance(here, nodes[a]).total_cmp(&distance(here, nodes[b])))
-        .unwrap_or(0);
-    TickRecord {
-        tick,
-        time_s,
-        pose: [pose.x as f32, pose.y as f32, pose.yaw as f32],
-        nearest_node,
-        closest_before: d.previous_closest,
-        closest_after: d.subgoal.closest_node,
-        window: [*d.window.start(), *d.window.end()],
-        distances: d.distances.clone(),
-        waypoints: d.candidate_waypoints.clone(),
-        node_offsets_m: d
-            .window
-            .clone()
-            .map(|i| to_local(here, pose.yaw, nodes[i]).map(|v| v as f32))
-            .collect(),
-        subgoal: d.subgoal.node,
-        command: [d.velocity.v, d.velocity.omega],
-    }
 }
 
 /// Every trial of `scenario` in each of `cells` with one navigator, `on_trial` after each.
