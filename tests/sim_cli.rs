@@ -31,6 +31,15 @@ fn tiny_checkpoint(dir: &std::path::Path) -> (std::path::PathBuf, Vista, VistaCo
 /// One trial of `cell` on sharp_turn seed 0 with a 32 × 24 camera for `contenders`; the
 /// results.json it wrote.
 fn drive_tiny(contenders: &[&str], cell: &str, out_dir: &std::path::Path) -> serde_json::Value {
+    drive_tiny_out(contenders, cell, out_dir).0
+}
+
+/// [`drive_tiny`], with what it printed.
+fn drive_tiny_out(
+    contenders: &[&str],
+    cell: &str,
+    out_dir: &std::path::Path,
+) -> (serde_json::Value, String) {
     let mut args = contenders.to_vec();
     let out = out_dir.to_str().unwrap();
     args.extend([
@@ -49,7 +58,10 @@ fn drive_tiny(contenders: &[&str], cell: &str, out_dir: &std::path::Path) -> ser
     ]);
     let o = sim(&args);
     assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
-    serde_json::from_str(&std::fs::read_to_string(out_dir.join("results.json")).unwrap()).unwrap()
+    let json =
+        serde_json::from_str(&std::fs::read_to_string(out_dir.join("results.json")).unwrap())
+            .unwrap();
+    (json, String::from_utf8_lossy(&o.stdout).into_owned())
 }
 
 #[test]
@@ -280,27 +292,9 @@ fn an_ensemble_of_one_model_twice_drives_as_the_model() {
 #[test]
 fn the_tick_log_records_every_step_against_the_truth() {
     let dir = tempfile::tempdir().unwrap();
-    let out_dir = dir.path().join("out");
-    let o = sim(&[
-        "--oracle",
-        "--tick-log",
-        "--scenario",
-        "sharp_turn",
-        "--cells",
-        "A",
-        "--trials",
-        "1",
-        "--width",
-        "32",
-        "--height",
-        "24",
-        "--out",
-        out_dir.to_str().unwrap(),
-    ]);
-    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let (json, stdout) = drive_tiny_out(&["--oracle", "--tick-log"], "A", &dir.path().join("out"));
     // The oracle's waypoints are the route ahead, the same for every candidate: they follow
     // the route, not each node, and the summary says so with numbers, not n/a.
-    let stdout = String::from_utf8_lossy(&o.stdout);
     assert!(
         stdout.contains("sharp_turn: goal following, from the tick logs"),
         "{stdout}"
@@ -310,9 +304,6 @@ fn the_tick_log_records_every_step_against_the_truth() {
         .find(|l| l.contains("oracle: waypoint towards"))
         .unwrap();
     assert!(!line.contains("n/a"), "{line}");
-    let json: serde_json::Value =
-        serde_json::from_str(&std::fs::read_to_string(out_dir.join("results.json")).unwrap())
-            .unwrap();
     let trial = &json["scenarios"][0]["runs"][0]["results"][0];
     assert_eq!(trial["outcome"], "success");
     let log = trial["tick_log"].as_array().unwrap();

@@ -75,9 +75,9 @@ pub const MIN_AHEAD_M: f32 = 0.2;
 pub const MAX_RANGE_M: f32 = 2.0;
 pub const MIN_SIDE_M: f32 = 0.3;
 
-/// How far the waypoints follow where each candidate node truly lies. Steering on an arc to a
-/// node at distance D, the angle to a waypoint L ahead is about L / D × the node's bearing, so
-/// a slope far below that means waypoints that ignore the goal.
+/// How far the waypoints follow where each candidate node truly lies. The oracle, whose
+/// waypoints are the route ahead, scores a slope of about 0.14 and 96 % on the validation
+/// rooms (README "Where a junction is lost"); waypoints that ignore the goal score 0 and 50 %.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize)]
 pub struct GoalFollowing {
     /// Candidates well to one side whose waypoint turns to that side, of all such candidates.
