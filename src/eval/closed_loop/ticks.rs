@@ -107,9 +107,8 @@ impl GoalFollowing {
             }
         }
         let n = pairs.len() as f64;
-        let mean = |f: fn(&(f64, f64)) -> f64| pairs.iter().map(f).sum::<f64>() / n;
-        let (ma, mb) = (mean(|p| p.0), mean(|p| p.1));
         let sum = |f: &dyn Fn(&(f64, f64)) -> f64| pairs.iter().map(f).sum::<f64>();
+        let (ma, mb) = (sum(&|p| p.0) / n, sum(&|p| p.1) / n);
         let va = sum(&|p| (p.0 - ma).powi(2));
         let vb = sum(&|p| (p.1 - mb).powi(2));
         let cov = sum(&|p| (p.0 - ma) * (p.1 - mb));
