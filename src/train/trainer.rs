@@ -151,7 +151,8 @@ pub struct Trainer {
     features: Option<std::sync::Arc<FrameFeatures>>,
     /// Row shards per micro-batch (`train.shards`, resolved).
     shards: usize,
-    /// Runs the shards on `train.threads` threads (None: one thread, the caller's).
+    /// Runs the shards on `train.threads` threads, at most one per shard (None: one thread,
+    /// the caller's).
     pool: Option<std::sync::Arc<rayon::ThreadPool>>,
 }
 
@@ -164,6 +165,12 @@ impl Trainer {
             0 => crate::backend::compute_threads(&device),
             n => n,
         };
+        let shards = match config.train.shards {
+            0 => threads,
+            n => n,
+        };
+        // More threads than shards would only idle.
+        let parallel = threads.min(shards);
         // Shards copy the model (`micro_step`): its lazy parameters must exist before.
         weights::initialize(&model);
         Self {
@@ -176,14 +183,11 @@ impl Trainer {
                 best_val_loss: None,
                 val_loss: None,
             },
-            shards: match config.train.shards {
-                0 => threads,
-                n => n,
-            },
-            pool: (threads > 1).then(|| {
+            shards,
+            pool: (parallel > 1).then(|| {
                 std::sync::Arc::new(
                     rayon::ThreadPoolBuilder::new()
-                        .num_threads(threads)
+                        .num_threads(parallel)
                         .build()
                         .expect("a thread pool for the training shards"),
                 )
