@@ -179,18 +179,24 @@ pub fn run_contender(
             factor,
         )
     };
+    let predictor = |model, cfg: &_, images| -> Result<VistaPredictor> {
+        let mut p = VistaPredictor::new(model, cfg, images, device.clone())?.with_int8(opts.int8);
+        p.precompute_map()?;
+        Ok(p)
+    };
+    let with_frames = |frames| TrialOptions {
+        frames,
+        ..opts.clone()
+    };
     let load = |path: &Path| -> Result<(VistaPredictor, usize, TrialOptions)> {
         let (model, cfg, frames) = load_checkpoint(path, device)?;
         let horizon = model.horizon();
         let images = map.topomap()?.load_images(&frames)?;
-        let mut predictor =
-            VistaPredictor::new(model, &cfg, images, device.clone())?.with_int8(opts.int8);
-        predictor.precompute_map()?;
-        let opts = TrialOptions {
-            frames,
-            ..opts.clone()
-        };
-        Ok((predictor, horizon, opts))
+        Ok((
+            predictor(model, &cfg, images)?,
+            horizon,
+            with_frames(frames),
+        ))
     };
     let nav_cfg = first.nav_config(&opts.nav);
     let results = match &contender.kind {
@@ -206,25 +212,31 @@ pub fn run_contender(
             run_cells(&mut nav, scenario, map, cells, trials, &opts, on_trial)
         }
         ContenderKind::Ensemble(paths, averaged) => {
-            let mut members = vec![];
-            let mut member_opts: Option<TrialOptions> = None;
+            let mut loaded = vec![];
             for path in paths {
-                let (predictor, _, o) = load(path)?;
-                if let Some(first) = &member_opts {
-                    if first.frames != o.frames {
+                let (model, cfg, frames) = load_checkpoint(path, device)?;
+                if let Some((_, _, first)) = loaded.first() {
+                    if *first != frames {
                         bail!(
-                            "{}: its input frames ({:?}) differ from {}'s ({:?})",
+                            "{}: its input frames ({frames:?}) differ from {}'s ({first:?})",
                             path.display(),
-                            o.frames,
                             paths[0].display(),
-                            first.frames
                         );
                     }
                 }
-                member_opts.get_or_insert(o);
-                members.push(predictor);
+                loaded.push((model, cfg, frames));
             }
-            let opts = member_opts.context("an ensemble needs at least one checkpoint")?;
+            let frames = loaded
+                .first()
+                .map(|(_, _, f)| *f)
+                .context("an ensemble needs at least one checkpoint")?;
+            // Every member sees the same frames, so the map's images are read once.
+            let images = map.topomap()?.load_images(&frames)?;
+            let members = loaded
+                .into_iter()
+                .map(|(model, cfg, _)| predictor(model, &cfg, images.clone()))
+                .collect::<Result<Vec<_>>>()?;
+            let opts = with_frames(frames);
             let mut nav = Navigator::new(Ensemble::new(members)?.averaging(*averaged), nav_cfg)?;
             run_cells(&mut nav, scenario, map, cells, trials, &opts, on_trial)
         }
