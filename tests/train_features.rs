@@ -158,3 +158,92 @@ fn the_feature_cache_is_refused_where_features_change_per_sample() {
     let e = c.validate().unwrap_err();
     assert!(e.contains("augment.color_jitter"), "{e}");
 }
+
+/// `optim.train_last_encoder_layers`: the cache keeps the tokens entering the trained layer,
+/// the step equals the uncached one (the frozen layer outside the graph, the last one in it),
+/// and the optimizer moves the last layer and the final norm, never the frozen layer or the
+/// embeddings.
+#[test]
+fn the_last_encoder_layer_trains_over_cached_tokens() {
+    let dir = tempfile::tempdir().unwrap();
+    run(&SynthArgs::new(dir.path(), Preset::Tiny)).unwrap();
+    let batches = batches(&loader(dir.path()));
+    let device = Device::flex();
+    let trainer = |bytes, last| {
+        let mut cfg = config(bytes);
+        cfg.model.encoder.num_hidden_layers = 2;
+        cfg.optim.train_last_encoder_layers = last;
+        cfg.validate().unwrap();
+        Trainer::new(
+            cfg.clone(),
+            Trainer::init_model(&cfg, &device),
+            device.clone(),
+        )
+    };
+    let plain = trainer(0, 1);
+    let mut cached = trainer(64 << 20, 1);
+    let frozen = trainer(0, 0);
+    assert_eq!(plain.frozen_encoder_layers(), Some(1));
+    assert_eq!(frozen.frozen_encoder_layers(), Some(2));
+    let encoder_keys = |g: &vista::train::optim::GradMap| -> Vec<String> {
+        g.keys()
+            .filter(|k| k.starts_with("encoder."))
+            .cloned()
+            .collect()
+    };
+    for b in &batches {
+        let want = plain.micro_step(b, 0).unwrap();
+        assert_same_step("cached", &cached.micro_step(b, 0).unwrap(), &want);
+        let keys = encoder_keys(&want.1);
+        assert!(!keys.is_empty(), "no encoder gradient");
+        assert!(
+            keys.iter()
+                .all(|k| k.starts_with("encoder.layer.1.") || k.starts_with("encoder.norm.")),
+            "{keys:?}"
+        );
+        assert!(
+            keys.iter().any(|k| k.starts_with("encoder.norm.")),
+            "{keys:?}"
+        );
+        // Fully frozen, the same weights: the same loss, and no encoder gradient at all.
+        let (loss, grads) = frozen.micro_step(b, 0).unwrap();
+        assert!(encoder_keys(&grads).is_empty());
+        let (a, e) = (
+            loss.total.clone().into_scalar::<f32>(),
+            want.0.total.clone().into_scalar::<f32>(),
+        );
+        assert!((a - e).abs() <= 1e-5 * e.abs().max(1.0), "loss {a} vs {e}");
+    }
+    // Every token entering the last layer is stored: 1 CLS, 4 registers, 2×2 patches.
+    let (s, bytes) = cached.feature_stats().unwrap();
+    let c = cached.config.model.encoder.hidden_size;
+    assert_eq!(bytes, s.encoded as usize * (1 + 4 + 4) * c * 4);
+    // One optimizer step moves layer 1 and the norm only.
+    let before = cached.model.encoder.to_tensors();
+    let (_, grads) = cached.micro_step(&batches[0], 0).unwrap();
+    cached.apply_gradients(grads, 1).unwrap();
+    let after = cached.model.encoder.to_tensors();
+    for (name, t) in &before {
+        let moved = t.data != after[name].data;
+        let trains = name.starts_with("layer.1.") || name.starts_with("norm.");
+        assert_eq!(moved, trains, "{name}");
+    }
+}
+
+#[test]
+fn training_the_last_encoder_layers_needs_a_frozen_encoder_that_deep() {
+    let mut c = config(0);
+    c.model.encoder.num_hidden_layers = 2;
+    c.optim.train_last_encoder_layers = 2;
+    assert!(c.validate().is_ok());
+    c.optim.train_last_encoder_layers = 3;
+    let e = c.validate().unwrap_err();
+    assert!(
+        e.contains("optim.train_last_encoder_layers = 3") && e.contains("2 layers"),
+        "{e}"
+    );
+    c.optim.train_last_encoder_layers = 1;
+    c.optim.freeze_encoder = false;
+    let e = c.validate().unwrap_err();
+    assert!(e.contains("optim.freeze_encoder"), "{e}");
+}

@@ -429,6 +429,44 @@ impl Dinov3 {
         mut hidden: Option<&mut Vec<Tensor<3>>>,
         shards: usize,
     ) -> EncoderOutput {
+        let (x, grid) = self.embed(pixels);
+        if let Some(h) = hidden.as_deref_mut() {
+            h.push(x.clone());
+        }
+        let x = self.layers(x, grid, coord_scale, 0..self.layer.len(), hidden, shards);
+        self.finish(x, grid)
+    }
+
+    /// The tokens entering layer `layer` (`[B, 1 + registers + h·w, C]`, before any norm) and
+    /// the patch grid: what [`Self::forward_from`] continues from. Training that keeps the
+    /// layers below `layer` frozen caches these per frame (`optim.train_last_encoder_layers`).
+    pub fn hidden_before(
+        &self,
+        pixels: Tensor<4>,
+        coord_scale: f64,
+        layer: usize,
+    ) -> (Tensor<3>, (usize, usize)) {
+        let (x, grid) = self.embed(pixels);
+        let end = layer.min(self.layer.len());
+        (self.layers(x, grid, coord_scale, 0..end, None, 1), grid)
+    }
+
+    /// Layers `layer..` and the final norm over tokens from [`Self::hidden_before`] at the
+    /// same `layer` and RoPE scale: together exactly [`Self::forward_with`].
+    pub fn forward_from(
+        &self,
+        x: Tensor<3>,
+        grid: (usize, usize),
+        coord_scale: f64,
+        layer: usize,
+    ) -> EncoderOutput {
+        let start = layer.min(self.layer.len());
+        let x = self.layers(x, grid, coord_scale, start..self.layer.len(), None, 1);
+        self.finish(x, grid)
+    }
+
+    /// Patch embedding with the CLS and register tokens in front, and the patch grid.
+    fn embed(&self, pixels: Tensor<4>) -> (Tensor<3>, (usize, usize)) {
         let [b, _c, hh, ww] = pixels.dims();
         let p = self.patch_size;
         assert!(
@@ -436,7 +474,6 @@ impl Dinov3 {
             "image {hh}×{ww} is not a multiple of the patch size {p}"
         );
         let grid = (hh / p, ww / p);
-        let device = pixels.device();
         let x = self.embeddings.patch_embeddings.forward(pixels); // [B, C, h, w]
         let [_, c, _, _] = x.dims();
         let patches = x.flatten::<3>(2, 3).swap_dims(1, 2); // [B, hw, C]
@@ -444,24 +481,45 @@ impl Dinov3 {
         let regs = self.embeddings.register_tokens.val();
         let nreg = regs.dims()[1];
         let regs = regs.expand([b, nreg, c]);
-        let mut x = Tensor::cat(vec![cls, regs, patches], 1);
-        if let Some(h) = hidden.as_deref_mut() {
-            h.push(x.clone());
+        (Tensor::cat(vec![cls, regs, patches], 1), grid)
+    }
+
+    fn num_prefix(&self) -> usize {
+        1 + self.embeddings.register_tokens.val().dims()[1]
+    }
+
+    /// Layers `range` over `x`, each output pushed to `hidden` when given.
+    fn layers(
+        &self,
+        mut x: Tensor<3>,
+        grid: (usize, usize),
+        coord_scale: f64,
+        range: std::ops::Range<usize>,
+        mut hidden: Option<&mut Vec<Tensor<3>>>,
+        shards: usize,
+    ) -> Tensor<3> {
+        if range.is_empty() {
+            return x;
         }
+        let c = x.dims()[2];
         let head_dim = c / self.num_heads;
         let (cos, sin) = rope_tables(grid, head_dim, self.rope_theta, coord_scale);
         // The patch tokens only, after the prefix (CLS, registers); one block per head.
-        let rope = Rotary::new(cos, sin, head_dim, 1 + nreg, head_dim, &device);
-        for layer in &self.layer {
+        let rope = Rotary::new(cos, sin, head_dim, self.num_prefix(), head_dim, &x.device());
+        for layer in &self.layer[range] {
             x = layer.forward(x, &rope, shards);
             if let Some(h) = hidden.as_deref_mut() {
                 h.push(x.clone());
             }
         }
+        x
+    }
+
+    fn finish(&self, x: Tensor<3>, grid: (usize, usize)) -> EncoderOutput {
         EncoderOutput {
             last_hidden_state: self.norm.forward(x),
             grid,
-            num_prefix_tokens: 1 + nreg,
+            num_prefix_tokens: self.num_prefix(),
         }
     }
 
@@ -563,6 +621,46 @@ mod tests {
             assert_eq!(split.len(), plain.len());
             for (a, b) in split.iter().zip(&plain) {
                 assert!((a - b).abs() <= 1e-5, "{shards} shards: {a} vs {b}");
+            }
+        }
+    }
+
+    /// Stopping before any layer and continuing from there is the whole encoder, at a RoPE
+    /// scale other than 1 too; the tokens handed over keep the prefix (CLS, registers).
+    #[test]
+    fn an_encoder_split_at_any_layer_is_the_whole_encoder() {
+        let device = Device::flex();
+        let cfg = Dinov3Config {
+            hidden_size: 32,
+            num_hidden_layers: 3,
+            num_attention_heads: 2,
+            intermediate_size: 64,
+            num_register_tokens: 2,
+            ..Default::default()
+        };
+        let model = cfg.init(&device);
+        let mut rng = crate::rng::SplitMix64::new(5);
+        let px: Vec<f32> = (0..2 * 3 * 32 * 48)
+            .map(|_| rng.uniform(-1.0, 1.0) as f32)
+            .collect();
+        let pixels = Tensor::<4>::from_data(TensorData::new(px, [2, 3, 32, 48]), &device);
+        let host = |t: Tensor<3>| t.into_data().try_to_vec::<f32>().unwrap();
+        for scale in [1.0, 1.7] {
+            let whole = model.forward_with(pixels.clone(), scale, None);
+            let want = host(whole.last_hidden_state.clone());
+            let mut before_last = Vec::new();
+            for layer in 0..=3 {
+                let (x, grid) = model.hidden_before(pixels.clone(), scale, layer);
+                assert_eq!(grid, (2, 3));
+                assert_eq!(x.dims(), [2, 1 + 2 + 6, 32], "layer {layer}");
+                before_last.push(host(x.clone()));
+                let out = model.forward_from(x, grid, scale, layer);
+                assert_eq!(out.num_prefix_tokens, 3);
+                assert_eq!(host(out.last_hidden_state), want, "split at layer {layer}");
+            }
+            // Each split hands over a different stage (none is the identity).
+            for l in 1..=3 {
+                assert_ne!(before_last[l], before_last[l - 1], "layer {l}");
             }
         }
     }

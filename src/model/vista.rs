@@ -449,27 +449,39 @@ impl Vista {
     /// Encoder + projector for a batch of images `[N, 3, H, W]`; `coord_scale` is the encoder's
     /// train-time RoPE augmentation (1.0 in eval).
     pub fn encode_frames(&self, images: Tensor<4>, coord_scale: f64) -> FrameTokens {
-        self.encode_frames_with(images, coord_scale, true)
+        self.encode_frames_with(images, coord_scale, None)
     }
 
-    /// [`Self::encode_frames`]; with `train_encoder = false` the encoder runs on the inner
-    /// (non-autodiff) backend and its tokens re-enter the graph as constants: a frozen encoder
-    /// records no graph and gets no backward pass.
+    /// [`Self::encode_frames`]; with `frozen = Some(f)` the encoder's embeddings and first `f`
+    /// layers run on the inner (non-autodiff) backend, their tokens re-entering the graph as
+    /// constants: a frozen part records no graph and gets no backward pass. `f` at or above
+    /// the encoder's depth freezes all of it, the final norm included; None trains all of it.
     pub fn encode_frames_with(
         &self,
         images: Tensor<4>,
         coord_scale: f64,
-        train_encoder: bool,
+        frozen: Option<usize>,
     ) -> FrameTokens {
-        let (patches, enc_grid) = if train_encoder || !images.is_autodiff() {
+        let depth = self.encoder.layer.len();
+        let (patches, enc_grid) = if frozen.is_none() || !images.is_autodiff() {
             let enc = self.encoder.forward_with(images, coord_scale, None);
             (enc.patch_tokens(), enc.grid)
-        } else {
+        } else if frozen.is_some_and(|f| f >= depth) {
             let enc = self
                 .encoder
                 .valid()
                 .forward_with(images.inner(), coord_scale, None);
             (enc.patch_tokens().autodiff(), enc.grid)
+        } else {
+            let f = frozen.unwrap_or(0);
+            let (x, grid) = self
+                .encoder
+                .valid()
+                .hidden_before(images.inner(), coord_scale, f);
+            let enc = self
+                .encoder
+                .forward_from(x.autodiff(), grid, coord_scale, f);
+            (enc.patch_tokens(), enc.grid)
         };
         self.project(patches, enc_grid)
     }
@@ -512,18 +524,18 @@ impl Vista {
         history: Option<Tensor<3>>,
         coord_scale: f64,
     ) -> VistaOutput {
-        self.forward_with(obs, goal, history, coord_scale, true)
+        self.forward_with(obs, goal, history, coord_scale, None)
     }
 
-    /// [`Self::forward`], with the encoder outside the autodiff graph when `train_encoder` is
-    /// false (see [`Self::encode_frames_with`]).
+    /// [`Self::forward`] with the encoder's embeddings and first `f` layers outside the
+    /// autodiff graph for `frozen = Some(f)` (see [`Self::encode_frames_with`]).
     pub fn forward_with(
         &self,
         obs: Tensor<5>,
         goal: Tensor<4>,
         history: Option<Tensor<3>>,
         coord_scale: f64,
-        train_encoder: bool,
+        frozen: Option<usize>,
     ) -> VistaOutput {
         let [b, k, c, h, w] = obs.dims();
         assert_eq!(
@@ -533,7 +545,7 @@ impl Vista {
         );
         let images =
             Tensor::cat(vec![obs, goal.unsqueeze_dim(1)], 1).reshape([b * (k + 1), c, h, w]);
-        let frames = self.encode_frames_with(images, coord_scale, train_encoder);
+        let frames = self.encode_frames_with(images, coord_scale, frozen);
         let [_, t, d] = frames.tokens.dims();
         let tokens = frames.tokens.reshape([b, k + 1, t, d]);
         self.decode(tokens, frames.grid, history)

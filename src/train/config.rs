@@ -57,6 +57,11 @@ pub struct OptimSection {
     pub encoder_lr_mult: f64,
     /// Do not train the encoder at all.
     pub freeze_encoder: bool,
+    /// With `freeze_encoder`: train the encoder's last N layers and its final norm after all
+    /// (at the encoder's learning rate). The frozen layers below run outside the autodiff
+    /// graph, and the feature cache keeps the tokens entering the trained ones, so a frozen
+    /// backbone's speed is kept while the features can still adapt to the task.
+    pub train_last_encoder_layers: usize,
     /// Global gradient-norm clipping (`clip_grad_norm_`, the paper's "max gradient norm 1.0");
     /// 0 disables it.
     pub clip_grad_norm: f64,
@@ -138,6 +143,7 @@ impl Default for OptimSection {
             lr: 3e-4,
             encoder_lr_mult: 0.1,
             freeze_encoder: false,
+            train_last_encoder_layers: 0,
             clip_grad_norm: 1.0,
             clip_grad_value: None,
             adamw: AdamWConfig::default(),
@@ -231,6 +237,23 @@ impl TrainConfig {
                 self.data.sample.context,
                 self.data.sample.horizon
             ));
+        }
+        let last = self.optim.train_last_encoder_layers;
+        if last > 0 {
+            if !self.optim.freeze_encoder {
+                return Err(
+                    "optim.train_last_encoder_layers needs optim.freeze_encoder = true: \
+                     without it every encoder layer trains"
+                        .into(),
+                );
+            }
+            let depth = self.model.encoder.num_hidden_layers;
+            if last > depth {
+                return Err(format!(
+                    "optim.train_last_encoder_layers = {last} exceeds the encoder's \
+                     {depth} layers (model.encoder.num_hidden_layers)"
+                ));
+            }
         }
         if t.feature_cache_bytes > 0 {
             let a = &self.data.loader.augment;

@@ -1,5 +1,6 @@
 //! Encoder features kept per frame for training with a frozen encoder (`optim.freeze_encoder`
-//! with `train.feature_cache_bytes > 0`).
+//! with `train.feature_cache_bytes > 0`), or with only its last layers trained
+//! (`optim.train_last_encoder_layers`: then the tokens entering those layers).
 //!
 //! A frozen encoder is a fixed function of its input image, and without photometric
 //! augmentation a frame's input is a fixed function of its file and of the sample's flip. Each
@@ -51,8 +52,8 @@ struct Store {
     /// By file: the tokens of the frame as is, and mirrored.
     entries: HashMap<PathBuf, [Option<Arc<[f32]>>; 2]>,
     bytes: usize,
-    /// (encoder grid, T, C) of the stored tokens.
-    shape: Option<((usize, usize), usize, usize)>,
+    /// (encoder grid, T, C, frozen layers) of the stored tokens.
+    shape: Option<((usize, usize), usize, usize, usize)>,
 }
 
 impl FrameFeatures {
@@ -85,14 +86,17 @@ impl FrameFeatures {
         self.inner.lock().unwrap().bytes
     }
 
-    /// The frozen encoder's patch tokens `[B·(k + 1), T, C]` for the batch's frames (each row's
-    /// k observations, then its goal), on the batch's device and outside the autodiff graph,
-    /// with the encoder grid. Frames not yet stored are encoded in one call, from the batch's
-    /// own images.
-    pub fn patch_tokens(
+    /// The frozen part's tokens `[B·(k + 1), T, C]` for the batch's frames (each row's k
+    /// observations, then its goal), on the batch's device and outside the autodiff graph,
+    /// with the encoder grid: with `frozen` at the encoder's depth, its patch tokens; below
+    /// it, every token entering layer `frozen` ([`crate::model::dinov3::Dinov3::hidden_before`]),
+    /// for the trained layers to continue from. Frames not yet stored are encoded in one call,
+    /// from the batch's own images. One store serves one `frozen`.
+    pub fn tokens(
         &self,
         model: &Vista,
         batch: &Batch,
+        frozen: usize,
     ) -> anyhow::Result<(Tensor<3>, (usize, usize))> {
         let [b, k, c, h, w] = batch.obs.dims();
         let f = k + 1;
@@ -144,8 +148,13 @@ impl FrameFeatures {
                 TensorData::new(images, [missing.len(), c, h, w]),
                 &inner_device,
             );
-            let enc = model.encoder.valid().forward_with(pixels, 1.0, None);
-            let tokens = enc.patch_tokens();
+            let encoder = model.encoder.valid();
+            let (tokens, grid) = if frozen >= encoder.layer.len() {
+                let enc = encoder.forward_with(pixels, 1.0, None);
+                (enc.patch_tokens(), enc.grid)
+            } else {
+                encoder.hidden_before(pixels, 1.0, frozen)
+            };
             let [m, t, d] = tokens.dims();
             let data = tokens
                 .to_data()
@@ -153,15 +162,15 @@ impl FrameFeatures {
                 .map_err(|e| anyhow::anyhow!("reading the encoder's tokens: {e:?}"))?;
             let mut store = self.inner.lock().unwrap();
             match store.shape {
-                Some(s) if s != (enc.grid, t, d) => bail!(
-                    "the encoder gave {t} tokens of {d} on a {:?} grid, the stored frames \
-                     {} of {} on {:?}",
-                    enc.grid,
+                Some(s) if s != (grid, t, d, frozen) => bail!(
+                    "the encoder gave {t} tokens of {d} on a {grid:?} grid after {frozen} \
+                     frozen layers, the stored frames {} of {} on {:?} after {}",
                     s.1,
                     s.2,
-                    s.0
+                    s.0,
+                    s.3
                 ),
-                _ => store.shape = Some((enc.grid, t, d)),
+                _ => store.shape = Some((grid, t, d, frozen)),
             }
             self.encoded.fetch_add(m as u64, Ordering::Relaxed);
             for (n, &i) in missing.iter().enumerate() {
@@ -181,7 +190,7 @@ impl FrameFeatures {
             }
         }
         let store = self.inner.lock().unwrap();
-        let (grid, t, d) = store.shape.context("the feature store holds no frame")?;
+        let (grid, t, d, _) = store.shape.context("the feature store holds no frame")?;
         let mut all = Vec::with_capacity(keys.len() * t * d);
         for key in &keys {
             match fresh.get(key) {

@@ -135,6 +135,23 @@ impl Progress for Quiet {
     fn finish(&mut self) {}
 }
 
+/// Whether the parameter `name` trains: every non-encoder parameter, and with the encoder's
+/// embeddings and first `f` of its `depth` layers frozen (`frozen = Some(f)`), those of layers
+/// `f..` and the final norm while any layer trains.
+fn encoder_param_trained(name: &str, frozen: Option<usize>, depth: usize) -> bool {
+    let (Some(rest), Some(f)) = (name.strip_prefix("encoder."), frozen) else {
+        return true;
+    };
+    if let Some(layer) = rest.strip_prefix("layer.") {
+        let index = layer
+            .split('.')
+            .next()
+            .and_then(|i| i.parse::<usize>().ok());
+        return index.is_some_and(|i| i >= f);
+    }
+    rest.starts_with("norm.") && f < depth
+}
+
 fn scalar(t: &Tensor<1>) -> f64 {
     t.clone().into_scalar::<f32>() as f64
 }
@@ -356,6 +373,16 @@ impl Trainer {
         &self.run_dir
     }
 
+    /// The encoder layers (from the bottom) that do not train, with its embeddings: None
+    /// unless `optim.freeze_encoder`, then all but `optim.train_last_encoder_layers`. The
+    /// encoder's depth means the whole encoder, its final norm included.
+    pub fn frozen_encoder_layers(&self) -> Option<usize> {
+        let o = &self.config.optim;
+        let depth = self.model.encoder.layer.len();
+        o.freeze_encoder
+            .then(|| depth.saturating_sub(o.train_last_encoder_layers))
+    }
+
     fn lr_pair(&self, step: u64, steps_per_epoch: u64) -> (f64, f64) {
         let o = &self.config.optim;
         let total = self.config.train.epochs * steps_per_epoch;
@@ -375,10 +402,9 @@ impl Trainer {
         steps_per_epoch: u64,
     ) -> Result<(f64, f64, f64), TrainError> {
         let o = &self.config.optim;
-        let freeze = o.freeze_encoder;
-        if freeze {
-            grads.retain(|name, _| !name.starts_with("encoder."));
-        }
+        let (frozen, depth) = (self.frozen_encoder_layers(), self.model.encoder.layer.len());
+        let trained = move |name: &str| encoder_param_trained(name, frozen, depth);
+        grads.retain(|name, _| trained(name));
         if let Some(v) = o.clip_grad_value {
             clip_value(&mut grads, v);
         }
@@ -397,7 +423,7 @@ impl Trainer {
         let (lr, enc_lr) = self.lr_pair(self.state.step, steps_per_epoch);
         let lr_for = move |name: &str| {
             if name.starts_with("encoder.") {
-                (!freeze).then_some(enc_lr)
+                trained(name).then_some(enc_lr)
             } else {
                 Some(lr)
             }
@@ -489,10 +515,23 @@ impl Trainer {
             .model
             .use_action_history
             .then(|| batch.history.clone());
-        let train_encoder = !self.config.optim.freeze_encoder;
+        let frozen = self.frozen_encoder_layers();
         let out = match &self.features {
             Some(features) => {
-                let (patches, enc_grid) = features.patch_tokens(model, batch)?;
+                // The cache exists only with a frozen encoder (`TrainConfig::validate`).
+                let f = anyhow::Context::context(
+                    frozen,
+                    "the feature cache needs optim.freeze_encoder",
+                )?;
+                let (cached, enc_grid) = features.tokens(model, batch, f)?;
+                let patches = if f < model.encoder.layer.len() {
+                    model
+                        .encoder
+                        .forward_from(cached, enc_grid, 1.0, f)
+                        .patch_tokens()
+                } else {
+                    cached
+                };
                 let frames = model.project(patches, enc_grid);
                 let [_, t, d] = frames.tokens.dims();
                 let [b, k, ..] = batch.obs.dims();
@@ -507,7 +546,7 @@ impl Trainer {
                 batch.goal.clone(),
                 history,
                 scale,
-                train_encoder,
+                frozen,
             ),
         };
         let labels = Labels {
@@ -600,7 +639,9 @@ impl Trainer {
                     });
                 }
                 let (grad_norm, lr, enc_lr) = self.apply_gradients(grads, steps_per_epoch)?;
-                let freeze = self.config.optim.freeze_encoder;
+                let freeze = self
+                    .frozen_encoder_layers()
+                    .is_some_and(|f| f >= self.model.encoder.layer.len());
                 // Resume at the end of the last batch's span: it also covers samples the loader
                 // dropped (corrupt images), which a count of yielded samples would not.
                 self.state.epoch_cursor = micro.last().map_or(0, |b| b.span.end) as u64;
