@@ -18,6 +18,7 @@ fn tiny_model(device: &burn::tensor::Device) -> Dinov3 {
 
 #[test]
 fn tiny_model_matches_transformers_layer_by_layer() {
+    let _rng = crate::common::burn_rng();
     let io = load_fixture("dinov3/tiny/io.safetensors");
     for (name, device) in cpu_devices() {
         let model = tiny_model(&device);
@@ -59,6 +60,7 @@ fn tiny_model_matches_transformers_layer_by_layer() {
 
 #[test]
 fn rope_tables_equal_reference() {
+    let _rng = crate::common::burn_rng();
     let io = load_fixture("dinov3/tiny/io.safetensors");
     let cfg = tiny_config();
     let (cos, sin) = rope_tables((2, 3), cfg.head_dim(), cfg.rope_theta, 1.0);
@@ -68,6 +70,7 @@ fn rope_tables_equal_reference() {
 
 #[test]
 fn full_vits16_shape_matches_transformers_with_seeded_weights() {
+    let _rng = crate::common::burn_rng();
     let io = load_fixture("dinov3/full/io.safetensors");
     let probe: serde_json::Value = serde_json::from_str(
         &std::fs::read_to_string(fixture("dinov3/full/weight_probe.json")).unwrap(),

@@ -14,6 +14,7 @@ fn tiny() -> (Dinov3Config, BTreeMap<String, HostTensor>) {
 
 #[test]
 fn incomplete_weights_list_every_problem_by_name_and_shape() {
+    let _rng = crate::common::burn_rng();
     let (cfg, mut t) = tiny();
     t.remove("layer.1.mlp.up_proj.bias");
     t.remove("norm.weight");
@@ -51,6 +52,7 @@ fn incomplete_weights_list_every_problem_by_name_and_shape() {
 
 #[test]
 fn corrupted_file_is_an_error_naming_it() {
+    let _rng = crate::common::burn_rng();
     let dir = tempfile::tempdir().unwrap();
     let bytes = std::fs::read(fixture("dinov3/tiny/model.safetensors")).unwrap();
     std::fs::copy(
@@ -88,6 +90,7 @@ fn corrupted_file_is_an_error_naming_it() {
 
 #[test]
 fn model_prefixed_keys_load_and_save_round_trips() {
+    let _rng = crate::common::burn_rng();
     let (cfg, t) = tiny();
     let prefixed: BTreeMap<String, HostTensor> = t
         .iter()
@@ -117,6 +120,7 @@ fn model_prefixed_keys_load_and_save_round_trips() {
 
 #[test]
 fn f16_files_load() {
+    let _rng = crate::common::burn_rng();
     let (cfg, t) = tiny();
     let dir = tempfile::tempdir().unwrap();
     let p = dir.path().join("half.safetensors");

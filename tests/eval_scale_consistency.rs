@@ -62,6 +62,7 @@ fn oracle(
 
 #[test]
 fn selection_follows_the_curved_subset_rules() {
+    let _rng = crate::common::burn_rng();
     let dir = tempfile::tempdir().unwrap();
     let root = world(dir.path());
     let cfg = ScaleConfig::default();
@@ -102,6 +103,7 @@ fn selection_follows_the_curved_subset_rules() {
 
 #[test]
 fn a_consistent_predictor_has_zero_error_and_zero_loss() {
+    let _rng = crate::common::burn_rng();
     let dir = tempfile::tempdir().unwrap();
     let root = world(dir.path());
     let cfg = ScaleConfig {
@@ -162,6 +164,7 @@ fn a_consistent_predictor_has_zero_error_and_zero_loss() {
 
 #[test]
 fn a_known_offset_is_reported_as_that_offset() {
+    let _rng = crate::common::burn_rng();
     let dir = tempfile::tempdir().unwrap();
     let root = world(dir.path());
     let cfg = ScaleConfig::default();
@@ -202,6 +205,7 @@ fn a_known_offset_is_reported_as_that_offset() {
 
 #[test]
 fn an_all_masked_action_loss_is_not_available_rather_than_zero() {
+    let _rng = crate::common::burn_rng();
     let dir = tempfile::tempdir().unwrap();
     let root = world(dir.path());
     let cfg = ScaleConfig::default();
@@ -276,6 +280,7 @@ fn write_tiny_checkpoint(path: &Path) {
 
 #[test]
 fn cli_prints_the_table_and_writes_json_and_png() {
+    let _rng = crate::common::burn_rng();
     let dir = tempfile::tempdir().unwrap();
     let root = world(dir.path());
     let ckpt = dir.path().join("model.safetensors");

@@ -15,7 +15,6 @@ use vista::train::config::TrainConfig;
 use vista::train::trainer::{BatchSource, EncoderConfigPolicy, Quiet, Trainer};
 
 /// Burn's RNG (parameter init) is process-global: tests that initialize models take turns.
-static BURN_RNG: std::sync::Mutex<()> = std::sync::Mutex::new(());
 
 fn folder(variant: &str) -> String {
     common::fixture(&format!("dinov3/init/{variant}"))
@@ -131,7 +130,7 @@ fn train_export_reload(variant: &str) -> (Vec<String>, VistaConfig) {
 
 #[test]
 fn every_variant_reloads_into_the_trained_function() {
-    let _rng = BURN_RNG.lock().unwrap_or_else(|e| e.into_inner());
+    let _rng = crate::common::burn_rng();
     let (changed, _) = train_export_reload("same");
     assert!(changed.is_empty(), "{changed:?}");
     let (changed, cfg) = train_export_reload("heads");
@@ -156,7 +155,7 @@ fn every_variant_reloads_into_the_trained_function() {
 
 #[test]
 fn refusing_a_mismatch_lists_every_field_before_training() {
-    let _rng = BURN_RNG.lock().unwrap_or_else(|e| e.into_inner());
+    let _rng = crate::common::burn_rng();
     let dir = tempfile::tempdir().unwrap();
     let device = Device::flex();
     let refuse = |variant: &str| {
@@ -193,7 +192,7 @@ fn refusing_a_mismatch_lists_every_field_before_training() {
 
 #[test]
 fn an_image_size_the_folders_patches_cannot_tile_is_caught_at_start_up() {
-    let _rng = BURN_RNG.lock().unwrap_or_else(|e| e.into_inner());
+    let _rng = crate::common::burn_rng();
     let dir = tempfile::tempdir().unwrap();
     let src = tempfile::tempdir().unwrap();
     // The same folder declaring 24 px patches: 32×32 frames are no multiple of 2 × 24.
@@ -221,7 +220,7 @@ fn an_image_size_the_folders_patches_cannot_tile_is_caught_at_start_up() {
 
 #[test]
 fn a_checkpoint_whose_metadata_contradicts_its_tensors_is_rejected_naming_the_fields() {
-    let _rng = BURN_RNG.lock().unwrap_or_else(|e| e.into_inner());
+    let _rng = crate::common::burn_rng();
     let dir = tempfile::tempdir().unwrap();
     let device = Device::flex();
     let cfg = VistaConfig::tiny(32);
@@ -255,7 +254,7 @@ fn a_checkpoint_whose_metadata_contradicts_its_tensors_is_rejected_naming_the_fi
 /// Resuming a run that adopted a folder's encoder works from the user's unchanged config.
 #[test]
 fn a_run_that_adopted_the_folders_encoder_resumes_from_the_same_config_file() {
-    let _rng = BURN_RNG.lock().unwrap_or_else(|e| e.into_inner());
+    let _rng = crate::common::burn_rng();
     let dir = tempfile::tempdir().unwrap();
     let device = Device::flex();
     let mut user = config(dir.path());

@@ -75,6 +75,7 @@ fn max_diff(a: &[Prediction], b: &[Prediction]) -> f32 {
 /// cached frames are only those of the current context.
 #[test]
 fn encoder_runs_once_per_frame_and_node() {
+    let _rng = crate::common::burn_rng();
     let (cfg, model, device) = setup();
     let nodes = 12;
     let pred = VistaPredictor::new(model, &cfg, map(nodes), device).unwrap();
@@ -147,6 +148,7 @@ fn encoder_runs_once_per_frame_and_node() {
 /// through the predictor's naive mode and through a forward call built here by hand.
 #[test]
 fn cached_equals_uncached_forward() {
+    let _rng = crate::common::burn_rng();
     let (cfg, model, device) = setup();
     let nodes = map(8);
     let k = cfg.context;
@@ -234,6 +236,7 @@ fn cached_equals_uncached_forward() {
 /// A whole navigation run gives the same decisions with and without the cache.
 #[test]
 fn navigation_cached_matches_naive() {
+    let _rng = crate::common::burn_rng();
     let (cfg, model, device) = setup();
     let nodes = map(7);
     let mk = |mode| {
@@ -272,6 +275,7 @@ fn navigation_cached_matches_naive() {
 /// in both modes: rows are independent.
 #[test]
 fn threads_give_the_one_thread_predictions() {
+    let _rng = crate::common::burn_rng();
     let (cfg, model, device) = setup();
     let nodes = map(7);
     let ctx = Context {
@@ -306,6 +310,7 @@ fn threads_give_the_one_thread_predictions() {
 
 #[test]
 fn bad_images_are_errors() {
+    let _rng = crate::common::burn_rng();
     let (cfg, model, device) = setup();
     // a map node of the wrong size
     let mut m = map(3);
@@ -341,4 +346,74 @@ fn bad_images_are_errors() {
     };
     assert!(pred.predict(&ctx, &[0, 3]).is_err());
     assert!(pred.predict(&ctx, &[]).is_err());
+}
+
+/// Classifier-free guidance (`VistaPredictor::with_guidance`, a model trained with goal
+/// masking): s = 1 is the plain model; s = 0 publishes the goal-free waypoints for every
+/// candidate (so all agree); s = 2 is 2w − u; headings and distances stay the plain ones. A
+/// model without a mask token, a negative scale and the naive mode are refused.
+#[test]
+fn guidance_scales_the_goals_effect_on_the_waypoints() {
+    let _rng = crate::common::burn_rng();
+    let device = Device::flex();
+    let mut cfg = tiny_config();
+    cfg.goal_mask_prob = 0.3;
+    let model = cfg.init(&device);
+    let nodes = map(6);
+    let predictor = |s: f64| {
+        VistaPredictor::new(model.clone(), &cfg, nodes.clone(), device.clone())
+            .unwrap()
+            .with_guidance(s)
+            .unwrap()
+    };
+    let k = cfg.context;
+    let ctx = Context {
+        frames: frames(0, k),
+        history: vista::nav::action_history(&(0..k).map(pose).collect::<Vec<_>>(), 0.1),
+    };
+    let candidates: Vec<usize> = (0..6).collect();
+    let plain = predictor(1.0).predict(&ctx, &candidates).unwrap();
+    let free = predictor(0.0).predict(&ctx, &candidates).unwrap();
+    let double = predictor(2.0).predict(&ctx, &candidates).unwrap();
+    let mut spread = 0.0f32;
+    for i in 0..candidates.len() {
+        let (p, f, d) = (&plain[i], &free[i], &double[i]);
+        assert_eq!(f.distance, p.distance);
+        assert_eq!(d.distance, p.distance);
+        for j in 0..cfg.horizon {
+            // The goal-free answer is the same for every candidate.
+            for c in 0..2 {
+                assert!((f.waypoints[j][c] - free[0].waypoints[j][c]).abs() < 1e-6);
+                let want = 2.0 * p.waypoints[j][c] - f.waypoints[j][c];
+                assert!(
+                    (d.waypoints[j][c] - want).abs() <= 1e-5,
+                    "candidate {i}, waypoint {j}: {} vs {want}",
+                    d.waypoints[j][c]
+                );
+                spread = spread.max((p.waypoints[j][c] - f.waypoints[j][c]).abs());
+            }
+            assert_eq!(d.waypoints[j][2..], p.waypoints[j][2..]);
+        }
+    }
+    assert!(
+        spread > 1e-4,
+        "the goal changes nothing: the test could not tell"
+    );
+
+    let e = VistaPredictor::new(cfg.init(&device), &cfg, nodes.clone(), device.clone())
+        .unwrap()
+        .with_guidance(-1.0)
+        .err()
+        .unwrap();
+    assert!(e.to_string().contains("≥ 0"), "{e}");
+    let (plain_cfg, plain_model, _) = setup();
+    let e = VistaPredictor::new(plain_model, &plain_cfg, nodes.clone(), device.clone())
+        .unwrap()
+        .with_guidance(2.0)
+        .err()
+        .unwrap();
+    assert!(e.to_string().contains("goal_mask_prob"), "{e}");
+    let mut naive = predictor(2.0).with_mode(FeatureMode::Naive);
+    let e = naive.predict(&ctx, &candidates).unwrap_err();
+    assert!(e.to_string().contains("cached"), "{e}");
 }

@@ -54,6 +54,7 @@ fn node_count(map: &Path) -> usize {
 
 #[test]
 fn builds_a_map_every_half_metre_of_path_then_every_second() {
+    let _rng = crate::common::burn_rng();
     let dir = tempfile::tempdir().unwrap();
     let run = write_run(dir.path());
     let map = dir.path().join("map");
@@ -120,6 +121,7 @@ fn builds_a_map_every_half_metre_of_path_then_every_second() {
 
 #[test]
 fn map_folders_must_be_numbered_without_gaps() {
+    let _rng = crate::common::burn_rng();
     let dir = tempfile::tempdir().unwrap();
     let img = RgbImage::from_pixel(4, 4, Rgb([1, 2, 3]));
     img.save(dir.path().join("0.png")).unwrap();
@@ -188,6 +190,7 @@ fn scripted_replay(stop_at_goal: bool) -> Vec<StepRecord> {
 
 #[test]
 fn replay_logs_every_frame_with_the_navigators_decisions() {
+    let _rng = crate::common::burn_rng();
     // By hand (r = 2, τ = 0.5, goal 3, window 0..=3 throughout): frame 1 distances 1,2,5,8 →
     // stay at 0; frame 2: 2,1,4,7 → 1; frame 3: 3,0,3,6 → node 1 reached → 2; frame 4:
     // 4,1,2,5 → 1; frame 5: 5,2,1,4 → 2; frame 6: 6,3,0,3 → node 2 reached → 3 = goal.
@@ -243,6 +246,7 @@ fn write_tiny_checkpoint(path: &Path) {
 
 #[test]
 fn cli_replays_a_synthetic_run_one_line_per_frame() {
+    let _rng = crate::common::burn_rng();
     let dir = tempfile::tempdir().unwrap();
     let root = dir.path().join("data");
     synth::run(&SynthArgs::new(&root, Preset::Tiny)).unwrap();

@@ -54,6 +54,7 @@ fn tiny_config(colour_weight: f64) -> PretrainConfig {
 
 #[test]
 fn pretraining_learns_depth_and_writes_a_loadable_encoder() {
+    let _rng = crate::common::burn_rng();
     let (worlds, cam, cfg) = (worlds(), camera(), tiny_config(0.0));
     let device = Device::flex();
     let mut lines = Vec::new();
@@ -99,6 +100,7 @@ fn pretraining_learns_depth_and_writes_a_loadable_encoder() {
 
 #[test]
 fn colour_pretraining_also_learns_the_colour_layout() {
+    let _rng = crate::common::burn_rng();
     let (worlds, cam, cfg) = (worlds(), camera(), tiny_config(10.0));
     let (_, report) = pretrain(&cfg, &worlds, &cam, &Device::flex(), &mut |_| {}).unwrap();
     let (start, end, var) = (
@@ -115,6 +117,7 @@ fn colour_pretraining_also_learns_the_colour_layout() {
 
 #[test]
 fn a_negative_colour_weight_is_rejected_by_name() {
+    let _rng = crate::common::burn_rng();
     let cfg = tiny_config(-1.0);
     let Err(err) = pretrain(&cfg, &worlds(), &camera(), &Device::flex(), &mut |_| {}) else {
         panic!("a negative weight must fail");

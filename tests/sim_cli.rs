@@ -66,6 +66,7 @@ fn drive_tiny_out(
 
 #[test]
 fn oracle_run_writes_tables_json_and_figure() {
+    let _rng = crate::common::burn_rng();
     let dir = tempfile::tempdir().unwrap();
     let out_dir = dir.path().join("out");
     let out = sim(&[
@@ -133,6 +134,7 @@ fn oracle_run_writes_tables_json_and_figure() {
 
 #[test]
 fn bad_input_is_named() {
+    let _rng = crate::common::burn_rng();
     let dir = tempfile::tempdir().unwrap();
     let o = dir.path().to_str().unwrap();
     let cases: [(&[&str], &str); 7] = [
@@ -198,6 +200,7 @@ fn bad_input_is_named() {
 /// call per tick after the warm-up. Untrained weights, so only the plumbing is checked.
 #[test]
 fn a_checkpoint_drives_one_trial() {
+    let _rng = crate::common::burn_rng();
     let dir = tempfile::tempdir().unwrap();
     let (ckpt, model, cfg) = tiny_checkpoint(dir.path());
     let json = drive_tiny(
@@ -250,6 +253,7 @@ fn a_checkpoint_drives_one_trial() {
 /// as the model alone (the mean of equal answers is the answer), in one CLI run on one map.
 #[test]
 fn an_ensemble_of_one_model_twice_drives_as_the_model() {
+    let _rng = crate::common::burn_rng();
     let dir = tempfile::tempdir().unwrap();
     let (ckpt, _, _) = tiny_checkpoint(dir.path());
     let c = ckpt.display();
@@ -291,6 +295,7 @@ fn an_ensemble_of_one_model_twice_drives_as_the_model() {
 /// distances are the true ones) a belief that stays with the node nearest to the robot.
 #[test]
 fn the_tick_log_records_every_step_against_the_truth() {
+    let _rng = crate::common::burn_rng();
     let dir = tempfile::tempdir().unwrap();
     let (json, stdout) = drive_tiny_out(&["--oracle", "--tick-log"], "A", &dir.path().join("out"));
     // The oracle's waypoints are the route ahead, the same for every candidate: they follow

@@ -40,6 +40,7 @@ fn trial_on(
 
 #[test]
 fn the_trained_model_takes_the_hallway_to_the_goal_and_an_untrained_one_does_not() {
+    let _rng = crate::common::burn_rng();
     let device = Device::flex();
     let (model, cfg, frames) = load_checkpoint(&checkpoint("sim_no_ah"), &device).unwrap();
     let opts = TrialOptions {
@@ -103,10 +104,12 @@ fn sim_vista_takes_the_sharp_turn(int8: bool) {
 
 #[test]
 fn the_trained_vista_takes_the_sharp_turn_to_the_goal() {
+    let _rng = crate::common::burn_rng();
     sim_vista_takes_the_sharp_turn(false);
 }
 
 #[test]
 fn the_trained_vista_takes_the_sharp_turn_with_an_int8_decoder() {
+    let _rng = crate::common::burn_rng();
     sim_vista_takes_the_sharp_turn(true);
 }

@@ -49,6 +49,7 @@ out_dir = "{out}"
 
 #[test]
 fn short_run_trains_evaluates_and_writes_a_deployable_checkpoint() {
+    let _rng = crate::common::burn_rng();
     let dir = tempfile::tempdir().unwrap();
     let cfg = write_config(dir.path(), "");
     let out = Command::new(BIN)
@@ -82,6 +83,7 @@ fn short_run_trains_evaluates_and_writes_a_deployable_checkpoint() {
 
 #[test]
 fn kill_9_never_leaves_a_corrupt_checkpoint_and_the_run_resumes() {
+    let _rng = crate::common::burn_rng();
     let dir = tempfile::tempdir().unwrap();
     let cfg = write_config(dir.path(), "checkpoint_every_steps = 1\nkeep_last = 2");
     // Generate the data first so the kill lands during training.
@@ -147,6 +149,7 @@ fn kill_9_never_leaves_a_corrupt_checkpoint_and_the_run_resumes() {
 
 #[test]
 fn config_errors_name_the_field() {
+    let _rng = crate::common::burn_rng();
     let dir = tempfile::tempdir().unwrap();
     let cfg = write_config(dir.path(), "bach_size = 8");
     let out = Command::new(BIN)

@@ -64,6 +64,7 @@ fn values(t: &burn::tensor::Tensor<1>) -> Vec<f32> {
 
 #[test]
 fn cached_features_train_exactly_as_the_frozen_encoder_does() {
+    let _rng = crate::common::burn_rng();
     let dir = tempfile::tempdir().unwrap();
     run(&SynthArgs::new(dir.path(), Preset::Tiny)).unwrap();
     let originals = batches(&loader(dir.path()));
@@ -74,14 +75,10 @@ fn cached_features_train_exactly_as_the_frozen_encoder_does() {
         "no flipped sample to key on"
     );
     let device = Device::flex();
-    let trainer = |bytes| {
-        let cfg = config(bytes);
-        Trainer::new(
-            cfg.clone(),
-            Trainer::init_model(&cfg, &device),
-            device.clone(),
-        )
-    };
+    // One model for all three (initialization draws from Burn's one device RNG, which tests
+    // running beside this one also seed).
+    let model = Trainer::init_model(&config(0), &device);
+    let trainer = |bytes| Trainer::new(config(bytes), model.clone(), device.clone());
     // Encoding every time; caching everything; a store too small to keep any frame.
     let plain = trainer(0);
     let cached = trainer(64 << 20);
@@ -148,6 +145,7 @@ fn cached_features_train_exactly_as_the_frozen_encoder_does() {
 
 #[test]
 fn the_feature_cache_is_refused_where_features_change_per_sample() {
+    let _rng = crate::common::burn_rng();
     let mut c = config(1 << 20);
     assert!(c.validate().is_ok());
     c.optim.freeze_encoder = false;
@@ -165,21 +163,22 @@ fn the_feature_cache_is_refused_where_features_change_per_sample() {
 /// embeddings.
 #[test]
 fn the_last_encoder_layer_trains_over_cached_tokens() {
+    let _rng = crate::common::burn_rng();
     let dir = tempfile::tempdir().unwrap();
     run(&SynthArgs::new(dir.path(), Preset::Tiny)).unwrap();
     let batches = batches(&loader(dir.path()));
     let device = Device::flex();
-    let trainer = |bytes, last| {
+    let cfg_for = |bytes, last| {
         let mut cfg = config(bytes);
         cfg.model.encoder.num_hidden_layers = 2;
         cfg.optim.train_last_encoder_layers = last;
         cfg.validate().unwrap();
-        Trainer::new(
-            cfg.clone(),
-            Trainer::init_model(&cfg, &device),
-            device.clone(),
-        )
+        cfg
     };
+    // One model for all three (initialization draws from Burn's one device RNG, which tests
+    // running beside this one also seed).
+    let model = Trainer::init_model(&cfg_for(0, 1), &device);
+    let trainer = |bytes, last| Trainer::new(cfg_for(bytes, last), model.clone(), device.clone());
     let plain = trainer(0, 1);
     let mut cached = trainer(64 << 20, 1);
     let frozen = trainer(0, 0);
@@ -232,6 +231,7 @@ fn the_last_encoder_layer_trains_over_cached_tokens() {
 
 #[test]
 fn training_the_last_encoder_layers_needs_a_frozen_encoder_that_deep() {
+    let _rng = crate::common::burn_rng();
     let mut c = config(0);
     c.model.encoder.num_hidden_layers = 2;
     c.optim.train_last_encoder_layers = 2;

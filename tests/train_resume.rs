@@ -13,7 +13,6 @@ use vista::train::trainer::{BatchSource, Quiet, StepMetrics, TrainError, Trainer
 
 /// Burn's RNG (parameter init) is process-global: tests of one binary run on parallel threads,
 /// so those that initialize models take turns.
-static BURN_RNG: std::sync::Mutex<()> = std::sync::Mutex::new(());
 
 fn config(out: &std::path::Path) -> TrainConfig {
     let mut c = TrainConfig {
@@ -61,7 +60,7 @@ fn no_eval(
 
 #[test]
 fn resume_reproduces_the_uninterrupted_run_exactly() {
-    let _rng = BURN_RNG.lock().unwrap_or_else(|e| e.into_inner());
+    let _rng = crate::common::burn_rng();
     let dir = tempfile::tempdir().unwrap();
     let device = Device::flex();
     // 10 samples, batch 4 → 3 steps per epoch (the last one partial), 6 in all.
@@ -104,7 +103,7 @@ fn resume_reproduces_the_uninterrupted_run_exactly() {
 
 #[test]
 fn non_finite_loss_stops_naming_the_step_and_keeps_the_last_good_checkpoint() {
-    let _rng = BURN_RNG.lock().unwrap_or_else(|e| e.into_inner());
+    let _rng = crate::common::burn_rng();
     let dir = tempfile::tempdir().unwrap();
     let device = Device::flex();
     let mut cfg = config(dir.path());
@@ -143,7 +142,7 @@ fn non_finite_loss_stops_naming_the_step_and_keeps_the_last_good_checkpoint() {
 
 #[test]
 fn loss_curve_png_is_drawn_from_metrics() {
-    let _rng = BURN_RNG.lock().unwrap_or_else(|e| e.into_inner());
+    let _rng = crate::common::burn_rng();
     let dir = tempfile::tempdir().unwrap();
     let device = Device::flex();
     let cfg = config(dir.path());
@@ -192,7 +191,7 @@ fn best_name(run: &std::path::Path) -> String {
 /// epoch against the true best (the old order saved first: a resume saw the previous best).
 #[test]
 fn a_resumed_run_keeps_the_true_best_checkpoint() {
-    let _rng = BURN_RNG.lock().unwrap_or_else(|e| e.into_inner());
+    let _rng = crate::common::burn_rng();
     let dir = tempfile::tempdir().unwrap();
     let device = Device::flex();
     let src = MemSource::new(8, &device);
@@ -224,7 +223,7 @@ fn a_resumed_run_keeps_the_true_best_checkpoint() {
 /// model is refused even then.
 #[test]
 fn resume_refuses_a_changed_config_listing_the_fields() {
-    let _rng = BURN_RNG.lock().unwrap_or_else(|e| e.into_inner());
+    let _rng = crate::common::burn_rng();
     let dir = tempfile::tempdir().unwrap();
     let device = Device::flex();
     let src = MemSource::new(8, &device);
@@ -275,7 +274,7 @@ fn resume_refuses_a_changed_config_listing_the_fields() {
 /// old `coef < 1` test unclipped, and the update was applied).
 #[test]
 fn a_non_finite_gradient_norm_stops_before_the_update() {
-    let _rng = BURN_RNG.lock().unwrap_or_else(|e| e.into_inner());
+    let _rng = crate::common::burn_rng();
     let dir = tempfile::tempdir().unwrap();
     let device = Device::flex();
     let src = MemSource::new(4, &device);
@@ -313,7 +312,7 @@ fn a_non_finite_gradient_norm_stops_before_the_update() {
 /// A frozen encoder gets no backward pass and no share of the clipping norm.
 #[test]
 fn a_frozen_encoder_has_no_gradients_and_stays_put() {
-    let _rng = BURN_RNG.lock().unwrap_or_else(|e| e.into_inner());
+    let _rng = crate::common::burn_rng();
     let dir = tempfile::tempdir().unwrap();
     let device = Device::flex();
     let src = MemSource::new(4, &device);
@@ -343,6 +342,7 @@ fn a_frozen_encoder_has_no_gradients_and_stays_put() {
 /// The authors' element-wise clamp: every gradient value ends up within ±v before the step.
 #[test]
 fn value_clipping_clamps_every_element() {
+    let _rng = crate::common::burn_rng();
     let device = Device::flex();
     let mut g = vista::train::optim::GradMap::new();
     g.insert(
@@ -361,7 +361,7 @@ fn value_clipping_clamps_every_element() {
 /// size — and `None` (printed "n/a (all masked)") when no sample has a label, never a 0.
 #[test]
 fn eval_action_loss_is_over_labelled_samples_and_absent_when_all_are_masked() {
-    let _rng = BURN_RNG.lock().unwrap_or_else(|e| e.into_inner());
+    let _rng = crate::common::burn_rng();
     let dir = tempfile::tempdir().unwrap();
     let device = Device::flex();
     let src = MemSource {
@@ -416,7 +416,7 @@ fn one_step_setup(dir: &std::path::Path) -> (Device, vista::data::loader::Batch,
 /// gradients, up to float summation order.
 #[test]
 fn a_step_split_over_threads_matches_the_one_thread_step() {
-    let _rng = BURN_RNG.lock().unwrap_or_else(|e| e.into_inner());
+    let _rng = crate::common::burn_rng();
     let dir = tempfile::tempdir().unwrap();
     let (device, batch, cfg) = one_step_setup(dir.path());
     let run = |threads| {
@@ -435,7 +435,7 @@ fn a_step_split_over_threads_matches_the_one_thread_step() {
 /// would depend on the machine's core count).
 #[test]
 fn a_fixed_shard_count_gives_the_same_bits_on_any_thread_count() {
-    let _rng = BURN_RNG.lock().unwrap_or_else(|e| e.into_inner());
+    let _rng = crate::common::burn_rng();
     let dir = tempfile::tempdir().unwrap();
     let (device, batch, cfg) = one_step_setup(dir.path());
     let run = |threads, shards| {
@@ -468,7 +468,7 @@ fn a_fixed_shard_count_gives_the_same_bits_on_any_thread_count() {
 /// come from the weighted mask).
 #[test]
 fn a_turn_weighted_step_weighs_the_mask_and_splits_over_threads() {
-    let _rng = BURN_RNG.lock().unwrap_or_else(|e| e.into_inner());
+    let _rng = crate::common::burn_rng();
     let dir = tempfile::tempdir().unwrap();
     let (device, batch, cfg) = one_step_setup(dir.path());
     let run = |threads, alpha, batch: &vista::data::loader::Batch| {
@@ -501,7 +501,7 @@ fn a_turn_weighted_step_weighs_the_mask_and_splits_over_threads() {
 /// get a gradient, and split over threads the step is still the one-thread step.
 #[test]
 fn a_goal_weighted_step_adds_the_bearing_loss_and_trains_the_goal_head() {
-    let _rng = BURN_RNG.lock().unwrap_or_else(|e| e.into_inner());
+    let _rng = crate::common::burn_rng();
     let dir = tempfile::tempdir().unwrap();
     let (device, batch, mut cfg) = one_step_setup(dir.path());
     cfg.model.goal_head = true;
@@ -534,4 +534,58 @@ fn a_goal_weighted_step_adds_the_bearing_loss_and_trains_the_goal_head() {
     assert!(largest(&weighted.1, "goal_head.") > 0.0);
     assert_eq!(largest(&plain.1, "goal_head."), 0.0);
     common::assert_same_step("2 threads, goal-weighted", &run(2, 2.0), &weighted);
+}
+
+/// `model.goal_mask_prob`: the masked rows' goals reach nothing (with every row masked the
+/// distance loss is 0 and another goal image gives the same step), the mask token gets a
+/// gradient, and split over threads the step is the one-thread step (rows are drawn by their
+/// epoch position, not by shard).
+#[test]
+fn masked_goals_train_the_mask_token_and_split_over_threads() {
+    let _rng = crate::common::burn_rng();
+    let dir = tempfile::tempdir().unwrap();
+    let (device, batch, mut cfg) = one_step_setup(dir.path());
+    // One model throughout: initialization draws from Burn's one device RNG, which tests in
+    // other files (not behind this file's lock) also seed.
+    cfg.model.goal_mask_prob = 0.5;
+    let model = Trainer::init_model(&cfg, &device);
+    let run = |cfg: &TrainConfig, threads, p, batch: &vista::data::loader::Batch| {
+        let mut c = cfg.clone();
+        c.train.threads = threads;
+        c.model.goal_mask_prob = p;
+        Trainer::new(c, model.clone(), device.clone())
+            .micro_step(batch, 0)
+            .unwrap()
+    };
+    let host = |t: &Tensor<1>| t.to_data().try_into_vec_as::<f32>().unwrap();
+    let half = run(&cfg, 1, 0.5, &batch);
+    let token = host(&half.1["goal_mask.weight"]);
+    assert!(
+        token.iter().any(|v| v.abs() > 1e-9),
+        "no gradient for the mask token"
+    );
+    for threads in [2, 3] {
+        common::assert_same_step(
+            &format!("{threads} threads"),
+            &run(&cfg, threads, 0.5, &batch),
+            &half,
+        );
+    }
+    // Every row masked (p close to 1 draws all 5 here): no distance term, goal-blind.
+    let all = run(&cfg, 1, 0.999, &batch);
+    assert_eq!(host(&all.0.distance)[0], 0.0);
+    let mut other = batch.clone();
+    other.goal = batch.goal.clone() * 0.5 - 0.7;
+    common::assert_same_step("another goal image", &run(&cfg, 1, 0.999, &other), &all);
+    // Half masked: the goal image matters again, and the distance term is there.
+    assert!(host(&half.0.distance)[0] > 0.0);
+    let moved = run(&cfg, 1, 0.5, &other);
+    assert_ne!(host(&moved.0.total), host(&half.0.total));
+    cfg.model.goal_mask_prob = 0.0;
+    assert!(fresh(&cfg, &device)
+        .micro_step(&batch, 0)
+        .unwrap()
+        .1
+        .get("goal_mask.weight")
+        .is_none());
 }

@@ -26,6 +26,7 @@ fn labels(io: &std::collections::BTreeMap<String, HostTensor>, device: &Device) 
         distance: io["dist_label"].to_tensor(device),
         mask: io["action_mask"].to_tensor(device),
         goal_position: None,
+        goal_shown: None,
     }
 }
 
@@ -39,6 +40,7 @@ fn ref_scalar(io: &std::collections::BTreeMap<String, HostTensor>, k: &str) -> f
 
 #[test]
 fn tiny_forward_and_loss_match_pytorch() {
+    let _rng = crate::common::burn_rng();
     let io = load_fixture("vista/tiny/io.safetensors");
     for (name, device) in cpu_devices() {
         for ah in [true, false] {
@@ -90,6 +92,7 @@ fn tiny_forward_and_loss_match_pytorch() {
 
 #[test]
 fn tiny_gradients_match_pytorch() {
+    let _rng = crate::common::burn_rng();
     let io = load_fixture("vista/tiny/io.safetensors");
     for (name, device) in cpu_devices() {
         let device = device.autodiff();
@@ -126,6 +129,7 @@ fn tiny_gradients_match_pytorch() {
 
 #[test]
 fn paper_configuration_has_about_42m_parameters() {
+    let _rng = crate::common::burn_rng();
     let device = Device::flex();
     let cfg = VistaConfig::default();
     let shapes = weights::expected_shapes(&cfg.init(&device));
@@ -147,6 +151,7 @@ fn paper_configuration_has_about_42m_parameters() {
 
 #[test]
 fn decoder_rope_scores_depend_only_on_relative_position() {
+    let _rng = crate::common::burn_rng();
     use vista::model::decoder::ImageRope;
     let device = Device::flex();
     let cfg = tiny_config(true);
@@ -180,6 +185,7 @@ fn decoder_rope_scores_depend_only_on_relative_position() {
 
 #[test]
 fn one_safetensors_file_rebuilds_the_model() {
+    let _rng = crate::common::burn_rng();
     let device = Device::flex();
     let cfg = tiny_config(false);
     let model = tiny_model(&device, false);

@@ -37,6 +37,7 @@ fn run(
         distance: io["dist_label"].to_tensor(&ad),
         mask: io["action_mask"].to_tensor(&ad),
         goal_position: None,
+        goal_shown: None,
     };
     let loss = vista_loss(&out, &labels, &LossConfig::default());
     let (act, dist) = (
@@ -61,6 +62,7 @@ fn run(
 
 #[test]
 fn wgpu_forward_and_training_step_agree_with_flex() {
+    let _rng = crate::common::burn_rng();
     let Some(gpu) = vista::backend::wgpu_device() else {
         println!("SKIPPED: no wgpu adapter on this machine (install mesa-vulkan-drivers)");
         return;

@@ -119,6 +119,10 @@ struct Cli {
     /// Run the checkpoints' decoder linear layers in int8 (AVX-512 VNNI).
     #[arg(long)]
     int8: bool,
+    /// Classifier-free guidance of the checkpoints' waypoints: u + s·(w − u), u the goal-free
+    /// waypoints (needs checkpoints trained with model.goal_mask_prob > 0); 1 = none.
+    #[arg(long, default_value_t = 1.0)]
+    guidance: f64,
     /// Also write every navigator step into results.json (`tick_log` per trial: true pose,
     /// nearest node, belief, each candidate's distance and waypoint, command), to see where
     /// and why a model goes wrong.
@@ -487,6 +491,7 @@ fn options(cli: &Cli, hfov_deg: f64) -> Result<TrialOptions> {
         success_radius_m: cli.success_radius,
         timeout_factor: cli.timeout_factor,
         int8: cli.int8,
+        guidance: cli.guidance,
         keep_ticks: cli.tick_log,
         ..TrialOptions::default()
     };

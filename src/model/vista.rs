@@ -1,6 +1,7 @@
 //! VISTA: DINOv3 encoder + projector over k observation frames and the goal, action-history
 //! tokens, a transformer decoder, and distance / action readouts (paper §3–4).
 
+use anyhow::Context;
 use burn::module::Module;
 use burn::nn::{Embedding, EmbeddingConfig, Linear, LinearConfig};
 use burn::tensor::activation::relu;
@@ -82,6 +83,14 @@ pub struct VistaConfig {
     /// [`VistaConfig::goal_fusion`]'s widest sideways shift, in scan columns (16 over the
     /// image's width).
     pub goal_fusion_max_shift: usize,
+    /// Goal masking (NoMaD's): in training, this share of the samples sees a learned mask
+    /// token in place of the goal's tokens, their distance and bearing losses left out, so
+    /// the same weights also predict the goal-free waypoints. At deployment the difference
+    /// between the goal's waypoints and the goal-free ones is the part of the answer the goal
+    /// caused, which classifier-free guidance scales (`nav.guidance`): the sim VISTAs'
+    /// waypoints reacted to the goal's bearing 3–7× more weakly than the route. 0 (the
+    /// default): no mask token.
+    pub goal_mask_prob: f64,
 }
 
 impl Default for VistaConfig {
@@ -110,6 +119,7 @@ impl Default for VistaConfig {
             goal_difference: false,
             goal_fusion: false,
             goal_fusion_max_shift: 5,
+            goal_mask_prob: 0.0,
         }
     }
 }
@@ -170,6 +180,12 @@ impl VistaConfig {
         if self.context < 1 || self.horizon < 1 {
             return Err("context and horizon must be ≥ 1".into());
         }
+        if !(0.0..1.0).contains(&self.goal_mask_prob) {
+            return Err(format!(
+                "goal_mask_prob {} must be in [0, 1): some samples must show their goal",
+                self.goal_mask_prob
+            ));
+        }
         if self.goal_fusion_max_shift >= goal_fusion::COLUMNS {
             return Err(format!(
                 "goal_fusion_max_shift {} must be below the scan's {} columns",
@@ -200,7 +216,7 @@ impl VistaConfig {
         };
         let e = &self.encoder;
         let d = self.d_model;
-        let checks: [(&str, usize, Option<usize>); 15] = [
+        let checks: [(&str, usize, Option<usize>); 16] = [
             (
                 "encoder.hidden_size",
                 e.hidden_size,
@@ -267,6 +283,11 @@ impl VistaConfig {
                 "goal_fusion",
                 self.goal_fusion as usize,
                 Some(tensors.contains_key("goal_fusion.scan.weight") as usize),
+            ),
+            (
+                "goal_mask_prob > 0",
+                (self.goal_mask_prob > 0.0) as usize,
+                Some(tensors.contains_key("goal_mask.weight") as usize),
             ),
         ];
         let mut out: Vec<String> = checks
@@ -337,6 +358,7 @@ impl VistaConfig {
                 let (h, w) = self.token_grid();
                 GoalFusion::new(h * w, d, self.goal_fusion_max_shift, device)
             }),
+            goal_mask: (self.goal_mask_prob > 0.0).then(|| EmbeddingConfig::new(1, d).init(device)),
             context: self.context,
             horizon: self.horizon,
             action_dim: self.action_dim(),
@@ -387,6 +409,8 @@ pub struct Vista {
     pub goal_difference: Option<Embedding>,
     /// [`VistaConfig::goal_fusion`].
     pub goal_fusion: Option<GoalFusion>,
+    /// [`VistaConfig::goal_mask_prob`]: the mask token `[1, d]` shown in place of a goal.
+    pub goal_mask: Option<Embedding>,
     context: usize,
     horizon: usize,
     action_dim: usize,
@@ -549,6 +573,23 @@ impl Vista {
         let [_, t, d] = frames.tokens.dims();
         let tokens = frames.tokens.reshape([b, k + 1, t, d]);
         self.decode(tokens, frames.grid, history)
+    }
+
+    /// Encoded frames `[B, k + 1, T, d]` (goal last) with the goal's tokens replaced by the mask
+    /// token in the rows where `masked` `[B]` is 1 (0 keeps the goal; values in between
+    /// blend). Errors without [`VistaConfig::goal_mask_prob`].
+    pub fn mask_goals(&self, frames: Tensor<4>, masked: Tensor<1>) -> anyhow::Result<Tensor<4>> {
+        let token = self
+            .goal_mask
+            .as_ref()
+            .context("this model has no goal mask token (model.goal_mask_prob = 0)")?;
+        let [b, f, t, d] = frames.dims();
+        let keep = frames.clone().slice([0..b, 0..f - 1, 0..t, 0..d]);
+        let goal = frames.slice([0..b, f - 1..f, 0..t, 0..d]);
+        let m = masked.reshape([b, 1, 1, 1]);
+        let mask = token.weight.val().reshape([1, 1, 1, d]);
+        let goal = goal * (m.ones_like() - m.clone()) + mask * m;
+        Ok(Tensor::cat(vec![keep, goal], 1))
     }
 
     /// The decoder and heads over already encoded frames `[B, k + 1, T, d]` (goal last).
@@ -1034,6 +1075,58 @@ mod tests {
                 "context_images {context_images}"
             );
         }
+    }
+
+    /// The goal mask token travels in the tensors (a config without it is named); masking a
+    /// row replaces its goal's tokens, so the row's output no longer depends on the goal
+    /// image, and leaves the other rows alone. A model without the token refuses to mask.
+    #[test]
+    fn a_masked_goal_is_replaced_by_the_mask_token() {
+        let device = Device::flex();
+        let (base, with) = base_and(true, |c| c.goal_mask_prob = 0.25);
+        let (model, plain, t) = with_and_without(&with, &base, "goal_mask.", &device);
+        assert_eq!(t["goal_mask.weight"].shape, [1, 32]);
+        assert_eq!(
+            base.disagreements(&t),
+            ["goal_mask_prob > 0: config 0, tensors 1"]
+        );
+        let frames = |goal: f32| {
+            let obs = Tensor::<5>::ones([2, 5, 3, 32, 32], &device) * 0.3;
+            let goal = Tensor::<4>::ones([2, 3, 32, 32], &device) * goal;
+            let images = Tensor::cat(vec![obs, goal.unsqueeze_dim(1)], 1).reshape([12, 3, 32, 32]);
+            let f = model.encode_frames(images, 1.0);
+            let [_, t, d] = f.tokens.dims();
+            (f.tokens.reshape([2, 6, t, d]), f.grid)
+        };
+        let history = || {
+            Some(Tensor::<3>::from_floats(
+                [[[1.0, 0.1, 1.0, 0.0]; 4]; 2],
+                &device,
+            ))
+        };
+        let masked = Tensor::<1>::from_floats([0.0, 1.0], &device);
+        let run = |goal: f32| {
+            let (tokens, grid) = frames(goal);
+            let tokens = model.mask_goals(tokens, masked.clone()).unwrap();
+            model.decode(tokens, grid, history()).to_rows().unwrap()
+        };
+        let (a, b) = (run(-0.5), run(0.9));
+        assert_eq!(a[1], b[1], "a masked row must not see its goal");
+        assert_ne!(a[0], b[0], "an unmasked row must see its goal");
+        let (tokens, grid) = frames(-0.5);
+        let unmasked = model
+            .decode(tokens.clone(), grid, history())
+            .to_rows()
+            .unwrap();
+        assert_eq!(a[0], unmasked[0]);
+        assert_ne!(a[1], unmasked[1]);
+        let e = plain.mask_goals(tokens, masked).unwrap_err();
+        assert!(e.to_string().contains("goal_mask_prob"), "{e}");
+        let bad = VistaConfig {
+            goal_mask_prob: 1.0,
+            ..base.clone()
+        };
+        assert!(bad.validate().unwrap_err().contains("goal_mask_prob"));
     }
 
     /// Goal fusion travels in the tensors (a config without it is named), and with the rest

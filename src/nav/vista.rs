@@ -33,6 +33,8 @@ pub struct VistaPredictor {
     threads: usize,
     /// The decoder's linear layers in int8 (cached mode only), when asked for.
     int8: Option<Int8Decoder>,
+    /// Classifier-free guidance scale s ([`Self::with_guidance`]); 1 = the plain model.
+    guidance: f64,
 }
 
 impl VistaPredictor {
@@ -70,7 +72,27 @@ impl VistaPredictor {
             mode: FeatureMode::Cached,
             naive_stats: CacheStats::default(),
             int8: None,
+            guidance: 1.0,
         })
+    }
+
+    /// Classifier-free guidance of the waypoints: each step also decodes the context with
+    /// the goal masked (`model.goal_mask_prob`), the goal-free waypoints u, and publishes
+    /// u + s·(w − u) for each candidate's waypoints w: the goal's effect scaled by s, the
+    /// rest of the answer (free space, history) kept. Distances are the plain model's. s = 1
+    /// is the plain model; cached mode only.
+    pub fn with_guidance(mut self, s: f64) -> Result<Self> {
+        if !s.is_finite() || s < 0.0 {
+            bail!("guidance scale {s} must be finite and ≥ 0");
+        }
+        if s != 1.0 && self.model.goal_mask.is_none() {
+            bail!(
+                "guidance {s} needs a model trained with goal masking (model.goal_mask_prob > 0); \
+                 this checkpoint has no goal mask token"
+            );
+        }
+        self.guidance = s;
+        Ok(self)
     }
 
     /// Runs the decoder's linear layers in int8 (see [`crate::model::int8`]): on a CPU with
@@ -221,17 +243,38 @@ impl VistaPredictor {
             .cache
             .grid()
             .ok_or_else(|| anyhow::anyhow!("feature cache is empty"))?;
-        let obs = obs.unsqueeze_dim::<4>(0).repeat_dim(0, b); // [B, k, T, d]
-        let goals = goals.reshape([b, 1, t, d]);
-        let tokens = Tensor::cat(vec![obs, goals], 1); // [B, k + 1, T, d]
-        debug_assert_eq!(tokens.dims(), [b, k + 1, t, d]);
-        let history = self.history(context, b);
-        Ok(self
-            .model
-            .decode_sharded(tokens, grid, history, self.threads, self.int8.as_ref()))
+        // With guidance, one more row: the first candidate's goal, masked.
+        let rows = b + (self.guidance != 1.0) as usize;
+        let obs = obs.unsqueeze_dim::<4>(0).repeat_dim(0, rows); // [rows, k, T, d]
+        let mut goals = goals.reshape([b, 1, t, d]);
+        if rows > b {
+            goals = Tensor::cat(vec![goals.clone(), goals.slice([0..1])], 0);
+        }
+        let mut tokens = Tensor::cat(vec![obs, goals], 1); // [rows, k + 1, T, d]
+        debug_assert_eq!(tokens.dims(), [rows, k + 1, t, d]);
+        if rows > b {
+            let mut masked = vec![0.0f32; rows];
+            masked[b] = 1.0;
+            let masked = Tensor::from_data(TensorData::new(masked, [rows]), &self.device);
+            tokens = self.model.mask_goals(tokens, masked)?;
+        }
+        let history = self.history(context, rows);
+        let out =
+            self.model
+                .decode_sharded(tokens, grid, history, self.threads, self.int8.as_ref());
+        Ok(if rows > b {
+            guided(out, b, self.guidance)
+        } else {
+            out
+        })
     }
 
     fn predict_naive(&mut self, context: &Context, candidates: &[usize]) -> Result<VistaOutput> {
+        if self.guidance != 1.0 {
+            bail!(
+                "guidance runs in the cached feature mode only (the naive mode is the reference)"
+            );
+        }
         let b = candidates.len();
         let k = context.frames.len();
         let [h, w] = self.image_size;
@@ -265,6 +308,26 @@ impl Predictor for VistaPredictor {
             FeatureMode::Naive => self.predict_naive(context, candidates)?,
         };
         to_predictions(&out)
+    }
+}
+
+/// The first `b` rows of `out` with their waypoints' positions guided away from row `b`'s
+/// (the goal-free answer u): u + s·(w − u). Headings, distances and bearings stay the goal's.
+fn guided(out: VistaOutput, b: usize, s: f64) -> VistaOutput {
+    let [_, l, a] = out.action.dims();
+    let w = out.action.clone().slice([0..b, 0..l, 0..a]);
+    let u = out.action.slice([b..b + 1, 0..l, 0..2]);
+    let xy = w.clone().slice([0..b, 0..l, 0..2]);
+    let xy = u.clone() + (xy - u) * s;
+    let action = if a > 2 {
+        Tensor::cat(vec![xy, w.slice([0..b, 0..l, 2..a])], 2)
+    } else {
+        xy
+    };
+    VistaOutput {
+        distance: out.distance.slice([0..b]),
+        action,
+        goal: out.goal.map(|g| g.slice([0..b])),
     }
 }
 

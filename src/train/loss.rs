@@ -45,6 +45,9 @@ pub struct Labels {
     pub mask: Tensor<1>,
     /// `[B, 2]`: the goal's position in the current frame, /φ (for [`LossConfig::goal_weight`]).
     pub goal_position: Option<Tensor<2>>,
+    /// `[B]`: 0 where the model saw the goal mask instead of the goal
+    /// (`model.goal_mask_prob`): those rows' distance and bearing are not asked for. None: 1.
+    pub goal_shown: Option<Tensor<1>>,
 }
 
 /// Scalars are `[1]` tensors so the total can be back-propagated.
@@ -144,11 +147,14 @@ pub fn vista_loss(out: &VistaOutput, labels: &Labels, cfg: &LossConfig) -> LossO
     let sq = (out.action.clone() - labels.action.clone()).square();
     let per_sample = sq.reshape([b, l * a]).mean_dim(1).reshape([b]);
     let action = action_reduce(per_sample, &labels.mask);
-    let distance = (out.distance.clone() - labels.distance.clone())
-        .square()
-        .mean();
+    let shown = |per_row: Tensor<1>| match &labels.goal_shown {
+        Some(w) => per_row * w.clone(),
+        None => per_row,
+    };
+    // Means over every row, masked ones counting 0, so a shard's share stays its row count.
+    let distance = shown((out.distance.clone() - labels.distance.clone()).square()).mean();
     let goal = match (&out.goal, &labels.goal_position) {
-        (Some(pred), Some(pos)) => goal_bearing_loss(pred.clone(), pos.clone()),
+        (Some(pred), Some(pos)) => shown(goal_bearing_loss(pred.clone(), pos.clone())).mean(),
         _ => distance.zeros_like(),
     };
     let total = combine((&action, &distance, &goal), cfg, (1.0, 1.0));
@@ -172,13 +178,14 @@ pub fn vista_loss(out: &VistaOutput, labels: &Labels, cfg: &LossConfig) -> LossO
     }
 }
 
-/// Mean over the batch of ‖pred − g/‖g‖‖² / 2 for goals g more than one step away; nearer
-/// goals count 0 (the batch mean keeps the term's scale independent of how many there are).
+/// Per row, ‖pred − g/‖g‖‖² / 2 for goals g more than one step away; nearer goals count 0 (the
+/// caller's batch mean keeps the term's scale independent of how many there are).
 fn goal_bearing_loss(pred: Tensor<2>, position: Tensor<2>) -> Tensor<1> {
+    let [b, _] = pred.dims();
     let norm = position.clone().square().sum_dim(1).sqrt();
     let far = norm.clone().greater_elem(1.0).float();
     let unit = position / norm.clamp_min(1.0);
-    ((pred - unit).square().mean_dim(1) * far).mean()
+    ((pred - unit).square().mean_dim(1) * far).reshape([b])
 }
 
 #[cfg(test)]
@@ -196,9 +203,42 @@ mod tests {
         let loss = goal_bearing_loss(
             t([1.0, 0.0, 0.0, 0.0, 0.6, 0.8]),
             t([3.0, 4.0, 0.5, 0.0, 0.0, -2.0]),
-        );
+        )
+        .mean();
         let got = loss.to_data().try_into_vec_as::<f32>().unwrap()[0];
         assert!((got - 2.2 / 3.0).abs() < 1e-5, "{got}");
+    }
+
+    /// Rows whose goal was masked (`Labels::goal_shown` 0) count 0 in the distance and bearing
+    /// means and keep their action loss: by hand, distances off by 2 and 4 with the second row
+    /// masked give (4 + 0)/2 = 2; the action loss is the unmasked one.
+    #[test]
+    fn masked_goals_drop_out_of_the_distance_and_bearing_terms() {
+        use super::{vista_loss, Labels, LossConfig};
+        use crate::model::vista::VistaOutput;
+        let device = Device::flex();
+        let out = VistaOutput {
+            distance: Tensor::<1>::from_floats([3.0, 9.0], &device),
+            action: Tensor::<3>::zeros([2, 1, 4], &device),
+            goal: Some(Tensor::<2>::from_floats([[0.0, 1.0], [0.0, 1.0]], &device)),
+        };
+        let labels = |shown: Option<[f32; 2]>| Labels {
+            action: Tensor::<3>::ones([2, 1, 4], &device),
+            distance: Tensor::<1>::from_floats([1.0, 5.0], &device),
+            mask: Tensor::<1>::from_floats([1.0, 1.0], &device),
+            goal_position: Some(Tensor::<2>::from_floats([[3.0, 0.0], [3.0, 0.0]], &device)),
+            goal_shown: shown.map(|s| Tensor::<1>::from_floats(s, &device)),
+        };
+        let v = |t: Tensor<1>| t.into_scalar::<f32>();
+        let cfg = LossConfig::default();
+        let all = vista_loss(&out, &labels(None), &cfg);
+        let half = vista_loss(&out, &labels(Some([1.0, 0.0])), &cfg);
+        assert!((v(all.distance.clone()) - 10.0).abs() < 1e-5);
+        assert!((v(half.distance) - 2.0).abs() < 1e-5);
+        // Bearing (0, 1) against (1, 0): (1 + 1)/2 = 1 per row.
+        assert!((v(all.goal) - 1.0).abs() < 1e-5);
+        assert!((v(half.goal) - 0.5).abs() < 1e-5);
+        assert_eq!(v(half.action), v(all.action));
     }
 
     /// One sample of ℓ = 2 waypoints whose last heading is `psi`.

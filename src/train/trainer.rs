@@ -373,6 +373,24 @@ impl Trainer {
         &self.run_dir
     }
 
+    /// With `model.goal_mask_prob`: 1 for the rows whose goal is masked this step, 0 for the
+    /// rest, drawn per (seed, step, the sample's position in its epoch), so the same rows are
+    /// masked whatever the shards, threads or a resume.
+    fn goal_masked_rows(&self, batch: &Batch) -> Option<Vec<f32>> {
+        let p = self.config.model.goal_mask_prob;
+        (p > 0.0).then(|| {
+            let (seed, step) = (self.config.seed, self.state.step);
+            batch
+                .positions
+                .iter()
+                .map(|&pos| {
+                    let mut rng = SplitMix64::derive(seed, &[0x6_0A15, step, pos as u64]);
+                    (rng.uniform(0.0, 1.0) < p) as u8 as f32
+                })
+                .collect()
+        })
+    }
+
     /// The encoder layers (from the bottom) that do not train, with its embeddings: None
     /// unless `optim.freeze_encoder`, then all but `optim.train_last_encoder_layers`. The
     /// encoder's depth means the whole encoder, its final norm included.
@@ -516,7 +534,8 @@ impl Trainer {
             .use_action_history
             .then(|| batch.history.clone());
         let frozen = self.frozen_encoder_layers();
-        let out = match &self.features {
+        let [b, k, ..] = batch.obs.dims();
+        let frames = match &self.features {
             Some(features) => {
                 // The cache exists only with a frozen encoder (`TrainConfig::validate`).
                 let f = anyhow::Context::context(
@@ -532,28 +551,37 @@ impl Trainer {
                 } else {
                     cached
                 };
-                let frames = model.project(patches, enc_grid);
-                let [_, t, d] = frames.tokens.dims();
-                let [b, k, ..] = batch.obs.dims();
-                model.decode(
-                    frames.tokens.reshape([b, k + 1, t, d]),
-                    frames.grid,
-                    history,
-                )
+                model.project(patches, enc_grid)
             }
-            None => model.forward_with(
-                batch.obs.clone(),
-                batch.goal.clone(),
-                history,
-                scale,
-                frozen,
-            ),
+            None => {
+                let images = Tensor::cat(
+                    vec![batch.obs.clone(), batch.goal.clone().unsqueeze_dim(1)],
+                    1,
+                );
+                let [_, f, c, h, w] = images.dims();
+                model.encode_frames_with(images.reshape([b * f, c, h, w]), scale, frozen)
+            }
         };
+        let [_, t, d] = frames.tokens.dims();
+        let mut tokens = frames.tokens.reshape([b, k + 1, t, d]);
+        let goal_shown = match self.goal_masked_rows(batch) {
+            Some(masked) => {
+                let masked = Tensor::<1>::from_data(
+                    burn::tensor::TensorData::new(masked, [b]),
+                    &batch.goal.device(),
+                );
+                tokens = model.mask_goals(tokens, masked.clone())?;
+                Some(masked.ones_like() - masked)
+            }
+            None => None,
+        };
+        let out = model.decode(tokens, frames.grid, history);
         let labels = Labels {
             action: batch.action.clone(),
             distance: batch.distance.clone(),
             mask: batch.action_mask.clone(),
             goal_position: Some(batch.goal_position.clone()),
+            goal_shown,
         };
         let mut loss = vista_loss(&out, &labels, &self.config.loss);
         if weights != (1.0, 1.0) {
@@ -846,6 +874,7 @@ pub fn evaluate(
             distance: plain(b.distance.clone()),
             mask: plain(b.action_mask.clone()),
             goal_position: Some(plain(b.goal_position.clone())),
+            goal_shown: None,
         };
         let l = vista_loss(&out, &labels, &config.loss);
         let w = b.len() as f64;

@@ -9,6 +9,15 @@ use std::path::{Path, PathBuf};
 use burn::tensor::Device;
 use vista::model::weights::{read_safetensors, HostTensor};
 
+/// Burn's device RNG is one per process, and every test of this binary shares it: a test that
+/// builds a model (seeded or not, or only to load weights into) holds this, so no other test
+/// draws between its seed and its draws and two trainers of one seed get one model.
+static BURN_RNG: std::sync::Mutex<()> = std::sync::Mutex::new(());
+
+pub fn burn_rng() -> std::sync::MutexGuard<'static, ()> {
+    BURN_RNG.lock().unwrap_or_else(|e| e.into_inner())
+}
+
 pub fn fixture(rel: &str) -> PathBuf {
     Path::new(env!("CARGO_MANIFEST_DIR"))
         .join("tests/fixtures")
@@ -119,5 +128,6 @@ pub fn tiny_vista_config(use_action_history: bool) -> vista::model::vista::Vista
         goal_difference: false,
         goal_fusion: false,
         goal_fusion_max_shift: 5,
+        goal_mask_prob: 0.0,
     }
 }

@@ -180,7 +180,9 @@ pub fn run_contender(
         )
     };
     let predictor = |model, cfg: &_, images| -> Result<VistaPredictor> {
-        let mut p = VistaPredictor::new(model, cfg, images, device.clone())?.with_int8(opts.int8);
+        let mut p = VistaPredictor::new(model, cfg, images, device.clone())?
+            .with_int8(opts.int8)
+            .with_guidance(opts.guidance)?;
         p.precompute_map()?;
         Ok(p)
     };

@@ -165,6 +165,9 @@ pub struct TrialOptions {
     pub keep_ticks: bool,
     /// Checkpoints run their decoder's linear layers in int8 ([`crate::model::int8`]).
     pub int8: bool,
+    /// Classifier-free guidance scale of the checkpoints' waypoints
+    /// ([`crate::nav::vista::VistaPredictor::with_guidance`]); 1 = none.
+    pub guidance: f64,
 }
 
 impl Default for TrialOptions {
@@ -185,6 +188,7 @@ impl Default for TrialOptions {
             keep_path: true,
             keep_ticks: false,
             int8: false,
+            guidance: 1.0,
         }
     }
 }
