@@ -81,6 +81,10 @@ struct Cli {
     /// of the paper-size model, at the error the navigate bench measures).
     #[arg(long)]
     int8: bool,
+    /// Classifier-free guidance of the waypoints, u + s·(w − u) with u the goal-free ones
+    /// (a checkpoint trained with model.goal_mask_prob > 0); 1 = none.
+    #[arg(long, default_value_t = 1.0)]
+    guidance: f64,
 }
 
 fn run(cli: Cli) -> Result<()> {
@@ -117,7 +121,9 @@ fn run(cli: Cli) -> Result<()> {
     let map = Topomap::open(&cli.topomap)?;
     let images = map.load_images(&frames)?;
     let run = load_run(run_dir)?;
-    let mut predictor = VistaPredictor::new(model, &model_cfg, images, device)?.with_int8(cli.int8);
+    let mut predictor = VistaPredictor::new(model, &model_cfg, images, device)?
+        .with_int8(cli.int8)
+        .with_guidance(cli.guidance)?;
     if !cli.lazy_map {
         let t = Instant::now();
         predictor.precompute_map()?;
