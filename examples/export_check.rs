@@ -57,6 +57,7 @@ fn main() -> anyhow::Result<()> {
         distance: io["dist_label"].to_tensor(&device),
         mask: io["action_mask"].to_tensor(&device),
         goal_position: None,
+        goal_shown: None,
     };
     let loss = vista_loss(&out_m, &labels, &LossConfig::default());
     io.insert("action_pred".into(), HostTensor::from_tensor(&out_m.action));

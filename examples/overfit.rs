@@ -174,6 +174,7 @@ fn diagnostics(label: &str, trainer: &Trainer, batches: &[Batch]) {
             distance: b.distance.clone(),
             mask: b.action_mask.clone(),
             goal_position: None,
+            goal_shown: None,
         };
         let l = vista_loss(&out, &labels, &cfg.loss);
         let w = cfg.loss.mu * (1.0 - cfg.loss.lambda);

@@ -14,8 +14,6 @@ use vista::train::checkpoint;
 use vista::train::config::TrainConfig;
 use vista::train::trainer::{BatchSource, EncoderConfigPolicy, Quiet, Trainer};
 
-/// Burn's RNG (parameter init) is process-global: tests that initialize models take turns.
-
 fn folder(variant: &str) -> String {
     common::fixture(&format!("dinov3/init/{variant}"))
         .display()

@@ -11,9 +11,6 @@ use vista::rng::SplitMix64;
 use vista::train::config::TrainConfig;
 use vista::train::trainer::{BatchSource, Quiet, StepMetrics, TrainError, Trainer};
 
-/// Burn's RNG (parameter init) is process-global: tests of one binary run on parallel threads,
-/// so those that initialize models take turns.
-
 fn config(out: &std::path::Path) -> TrainConfig {
     let mut c = TrainConfig {
         run_name: "t".into(),
@@ -582,10 +579,9 @@ fn masked_goals_train_the_mask_token_and_split_over_threads() {
     let moved = run(&cfg, 1, 0.5, &other);
     assert_ne!(host(&moved.0.total), host(&half.0.total));
     cfg.model.goal_mask_prob = 0.0;
-    assert!(fresh(&cfg, &device)
+    assert!(!fresh(&cfg, &device)
         .micro_step(&batch, 0)
         .unwrap()
         .1
-        .get("goal_mask.weight")
-        .is_none());
+        .contains_key("goal_mask.weight"));
 }

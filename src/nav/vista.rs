@@ -248,7 +248,7 @@ impl VistaPredictor {
         let obs = obs.unsqueeze_dim::<4>(0).repeat_dim(0, rows); // [rows, k, T, d]
         let mut goals = goals.reshape([b, 1, t, d]);
         if rows > b {
-            goals = Tensor::cat(vec![goals.clone(), goals.slice([0..1])], 0);
+            goals = Tensor::cat(vec![goals.clone(), goals.narrow(0, 0, 1)], 0);
         }
         let mut tokens = Tensor::cat(vec![obs, goals], 1); // [rows, k + 1, T, d]
         debug_assert_eq!(tokens.dims(), [rows, k + 1, t, d]);
@@ -325,9 +325,9 @@ fn guided(out: VistaOutput, b: usize, s: f64) -> VistaOutput {
         xy
     };
     VistaOutput {
-        distance: out.distance.slice([0..b]),
+        distance: out.distance.narrow(0, 0, b),
         action,
-        goal: out.goal.map(|g| g.slice([0..b])),
+        goal: out.goal.map(|g| g.narrow(0, 0, b)),
     }
 }
 
