@@ -487,27 +487,48 @@ impl Vista {
         frozen: Option<usize>,
     ) -> FrameTokens {
         let depth = self.encoder.layer.len();
-        let (patches, enc_grid) = if frozen.is_none() || !images.is_autodiff() {
-            let enc = self.encoder.forward_with(images, coord_scale, None);
-            (enc.patch_tokens(), enc.grid)
-        } else if frozen.is_some_and(|f| f >= depth) {
-            let enc = self
-                .encoder
-                .valid()
-                .forward_with(images.inner(), coord_scale, None);
-            (enc.patch_tokens().autodiff(), enc.grid)
-        } else {
-            let f = frozen.unwrap_or(0);
-            let (x, grid) = self
-                .encoder
-                .valid()
-                .hidden_before(images.inner(), coord_scale, f);
-            let enc = self
-                .encoder
-                .forward_from(x.autodiff(), grid, coord_scale, f);
-            (enc.patch_tokens(), enc.grid)
+        let (patches, enc_grid) = match frozen.filter(|_| images.is_autodiff()) {
+            None => {
+                let enc = self.encoder.forward_with(images, coord_scale, None);
+                (enc.patch_tokens(), enc.grid)
+            }
+            Some(f) if f >= depth => {
+                let enc = self
+                    .encoder
+                    .valid()
+                    .forward_with(images.inner(), coord_scale, None);
+                (enc.patch_tokens().autodiff(), enc.grid)
+            }
+            Some(f) => {
+                let (x, grid) = self
+                    .encoder
+                    .valid()
+                    .hidden_before(images.inner(), coord_scale, f);
+                let enc = self
+                    .encoder
+                    .forward_from(x.autodiff(), grid, coord_scale, f);
+                (enc.patch_tokens(), enc.grid)
+            }
         };
         self.project(patches, enc_grid)
+    }
+
+    /// Each sample's k observations and goal (`[B, k, 3, H, W]`, `[B, 3, H, W]`) encoded as
+    /// `[B, k + 1, T, d]` (goal last, what [`Self::decode`] takes), and the token grid;
+    /// `frozen` as in [`Self::encode_frames_with`].
+    pub fn encode_samples(
+        &self,
+        obs: Tensor<5>,
+        goal: Tensor<4>,
+        coord_scale: f64,
+        frozen: Option<usize>,
+    ) -> (Tensor<4>, (usize, usize)) {
+        let [b, k, c, h, w] = obs.dims();
+        let images =
+            Tensor::cat(vec![obs, goal.unsqueeze_dim(1)], 1).reshape([b * (k + 1), c, h, w]);
+        let frames = self.encode_frames_with(images, coord_scale, frozen);
+        let [_, t, d] = frames.tokens.dims();
+        (frames.tokens.reshape([b, k + 1, t, d]), frames.grid)
     }
 
     /// [`Self::encode_frames`] at RoPE scale 1 (evaluation) with the images split over up to
@@ -561,18 +582,14 @@ impl Vista {
         coord_scale: f64,
         frozen: Option<usize>,
     ) -> VistaOutput {
-        let [b, k, c, h, w] = obs.dims();
+        let k = obs.dims()[1];
         assert_eq!(
             k, self.context,
             "expected {} observation frames, got {k}",
             self.context
         );
-        let images =
-            Tensor::cat(vec![obs, goal.unsqueeze_dim(1)], 1).reshape([b * (k + 1), c, h, w]);
-        let frames = self.encode_frames_with(images, coord_scale, frozen);
-        let [_, t, d] = frames.tokens.dims();
-        let tokens = frames.tokens.reshape([b, k + 1, t, d]);
-        self.decode(tokens, frames.grid, history)
+        let (tokens, grid) = self.encode_samples(obs, goal, coord_scale, frozen);
+        self.decode(tokens, grid, history)
     }
 
     /// Encoded frames `[B, k + 1, T, d]` (goal last) with the goal's tokens replaced by the mask

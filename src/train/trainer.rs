@@ -534,8 +534,8 @@ impl Trainer {
             .use_action_history
             .then(|| batch.history.clone());
         let frozen = self.frozen_encoder_layers();
-        let [b, k, ..] = batch.obs.dims();
-        let frames = match &self.features {
+        let b = batch.len();
+        let (mut tokens, grid) = match &self.features {
             Some(features) => {
                 // The cache exists only with a frozen encoder (`TrainConfig::validate`).
                 let f = anyhow::Context::context(
@@ -551,19 +551,13 @@ impl Trainer {
                 } else {
                     cached
                 };
-                model.project(patches, enc_grid)
+                let frames = model.project(patches, enc_grid);
+                let [_, t, d] = frames.tokens.dims();
+                let k = batch.obs.dims()[1];
+                (frames.tokens.reshape([b, k + 1, t, d]), frames.grid)
             }
-            None => {
-                let images = Tensor::cat(
-                    vec![batch.obs.clone(), batch.goal.clone().unsqueeze_dim(1)],
-                    1,
-                );
-                let [_, f, c, h, w] = images.dims();
-                model.encode_frames_with(images.reshape([b * f, c, h, w]), scale, frozen)
-            }
+            None => model.encode_samples(batch.obs.clone(), batch.goal.clone(), scale, frozen),
         };
-        let [_, t, d] = frames.tokens.dims();
-        let mut tokens = frames.tokens.reshape([b, k + 1, t, d]);
         let goal_shown = match self.goal_masked_rows(batch) {
             Some(masked) => {
                 let masked = Tensor::<1>::from_data(
@@ -575,7 +569,7 @@ impl Trainer {
             }
             None => None,
         };
-        let out = model.decode(tokens, frames.grid, history);
+        let out = model.decode(tokens, grid, history);
         let labels = Labels {
             action: batch.action.clone(),
             distance: batch.distance.clone(),
