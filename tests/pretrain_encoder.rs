@@ -1,7 +1,7 @@
 //! Encoder pretraining on views of the simulated world (`vista-sim pretrain-encoder`): it
 //! learns the column depths far below the label variance, with a colour weight also the
-//! views' colour layout, and what it writes loads back as a Hugging Face encoder folder, bit
-//! for bit.
+//! views' colour layout, with a pair weight where a second view's camera stands, and what it
+//! writes loads back as a Hugging Face encoder folder, bit for bit.
 
 use crate::common;
 
@@ -36,6 +36,10 @@ fn camera() -> Camera {
 }
 
 fn tiny_config(colour_weight: f64) -> PretrainConfig {
+    tiny_pairs_config(colour_weight, 0.0)
+}
+
+fn tiny_pairs_config(colour_weight: f64, pair_weight: f64) -> PretrainConfig {
     PretrainConfig {
         encoder: common::tiny_encoder_config(),
         image_size: [32, 32],
@@ -48,6 +52,7 @@ fn tiny_config(colour_weight: f64) -> PretrainConfig {
         warmup_steps: 10,
         columns: 8,
         colour_weight,
+        pair_weight,
         seed: 3,
     }
 }
@@ -123,4 +128,52 @@ fn a_negative_colour_weight_is_rejected_by_name() {
         panic!("a negative weight must fail");
     };
     assert!(err.to_string().contains("colour_weight"), "{err}");
+}
+
+#[test]
+fn pair_pretraining_learns_where_the_second_camera_stands() {
+    let _rng = crate::common::burn_rng();
+    // 3 × 4 patches per view: the head compares views column by column.
+    let cfg = PretrainConfig {
+        image_size: [48, 64],
+        steps: 300,
+        ..tiny_pairs_config(0.0, 1.0)
+    };
+    let (worlds, cam) = (worlds(), camera());
+    let (_, report) = pretrain(&cfg, &worlds, &cam, &Device::flex(), &mut |_| {}).unwrap();
+    let (start, end, var) = (
+        report.val_pair_mse_start.unwrap(),
+        report.val_pair_mse_end.unwrap(),
+        report.val_pair_label_variance.unwrap(),
+    );
+    let (b0, b1, ahead) = (
+        report.val_bearing_error_deg_start.unwrap(),
+        report.val_bearing_error_deg_end.unwrap(),
+        report.val_bearing_error_deg_ahead.unwrap(),
+    );
+    eprintln!(
+        "pair MSE {start} → {end} (variance {var}); bearing error {b0}° → {b1}° (ahead {ahead}°)"
+    );
+    assert!(
+        end < 0.9 * var,
+        "held-out pair MSE {start} → {end}, label variance {var}"
+    );
+    // Better than the answer "straight ahead", which needs no comparison of the views.
+    assert!(
+        b1 < 0.8 * ahead,
+        "bearing error {b0}° → {b1}°, straight ahead {ahead}°"
+    );
+    // Both views of each pair also learn their depths.
+    assert!(report.val_mse_end < 0.6 * report.val_label_variance);
+    assert_eq!(report.val_colour_mse_end, None);
+}
+
+#[test]
+fn a_negative_pair_weight_is_rejected_by_name() {
+    let _rng = crate::common::burn_rng();
+    let cfg = tiny_pairs_config(0.0, -0.5);
+    let Err(err) = pretrain(&cfg, &worlds(), &camera(), &Device::flex(), &mut |_| {}) else {
+        panic!("a negative weight must fail");
+    };
+    assert!(err.to_string().contains("pair_weight"), "{err}");
 }

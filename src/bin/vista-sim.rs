@@ -207,6 +207,11 @@ struct PretrainArgs {
     /// encoder's recipe). 10 balances the two (README "Closed-loop benchmark": not better).
     #[arg(long, default_value_t = 0.0)]
     colour_weight: f64,
+    /// Weight of the view-pair loss (where a second view's camera stands and looks, from both
+    /// views); 0 = single views. With pairs, `--images` counts pairs and a step encodes
+    /// 2 × `--batch` views.
+    #[arg(long, default_value_t = 0.0)]
+    pair_weight: f64,
     #[arg(long, default_value_t = 0)]
     seed: u64,
     #[arg(long, default_value = "flex")]
@@ -744,6 +749,7 @@ fn pretrain_encoder(a: PretrainArgs) -> Result<()> {
         warmup_steps: (a.steps / 20).max(1),
         columns: a.columns,
         colour_weight: a.colour_weight,
+        pair_weight: a.pair_weight,
         seed: a.seed,
     };
     let (_, mut cam) = vista::data::synth::preset_specs(preset);
@@ -764,8 +770,20 @@ fn pretrain_encoder(a: PretrainArgs) -> Result<()> {
         }
         _ => String::new(),
     };
+    let pair = match (
+        report.val_pair_mse_start,
+        report.val_pair_mse_end,
+        report.val_pair_label_variance,
+        report.val_bearing_error_deg_start,
+        report.val_bearing_error_deg_end,
+    ) {
+        (Some(s), Some(e), Some(v), Some(bs), Some(be)) => format!(
+            "; pair MSE {s:.4} → {e:.4}, label variance {v:.4}; bearing error {bs:.1}° → {be:.1}°"
+        ),
+        _ => String::new(),
+    };
     println!(
-        "wrote {} ({:.0} s; held-out log-depth MSE {:.4} → {:.4}, label variance {:.4}{colour})",
+        "wrote {} ({:.0} s; held-out log-depth MSE {:.4} → {:.4}, label variance {:.4}{colour}{pair})",
         a.out.display(),
         report.seconds,
         report.val_mse_start,

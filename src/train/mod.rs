@@ -11,3 +11,4 @@ pub mod pretrain;
 pub mod progress;
 pub mod schedule;
 pub mod trainer;
+pub mod view_pairs;

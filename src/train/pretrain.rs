@@ -17,6 +17,9 @@
 //! augmented, so the tokens keep what a wall looks like where, as DINOv3's features do. It is
 //! off by default: the VISTA trained on such an encoder drove worse in closed loop (README
 //! "Closed-loop benchmark").
+//!
+//! With `pair_weight > 0` each item is a pair of views, and a head on both views' tokens also
+//! regresses where the second camera stands and looks ([`super::view_pairs`]).
 
 use std::path::Path;
 use std::time::Instant;
@@ -30,6 +33,9 @@ use serde::Serialize;
 
 use super::optim::{clip_to_norm, global_norm, grads_by_name, AdamW, AdamWConfig};
 use super::schedule::{lr_at, ScheduleConfig};
+use super::view_pairs::{
+    bearing_error_deg, mirror_labels, pair_labels, sample_partner, PairHead, PAIR_LABELS,
+};
 use crate::data::augment::{color_jitter, flip_horizontal, Jitter};
 use crate::data::config::ImageKind;
 use crate::data::frames::{frame_from_image, FrameSpec};
@@ -60,6 +66,9 @@ pub struct PretrainConfig {
     /// Weight of the colour-layout loss against the depth loss; 0 = depth alone.
     #[serde(default)]
     pub colour_weight: f64,
+    /// Weight of the view-pair loss; 0 = single views. With pairs, `images` counts pairs.
+    #[serde(default)]
+    pub pair_weight: f64,
     pub seed: u64,
 }
 
@@ -73,17 +82,38 @@ pub struct DepthProbe {
     pub encoder: Dinov3,
     pub head: Linear,
     pub colour: Option<Linear>,
+    pub pair: Option<PairHead>,
+}
+
+/// What [`DepthProbe::forward`] predicts for a batch.
+struct Predicted {
+    depths: Tensor<2>,
+    colours: Option<Tensor<2>>,
+    /// For a batch of pairs (first views, then second views): `[B/2, PAIR_LABELS]`.
+    pairs: Option<Tensor<2>>,
 }
 
 impl DepthProbe {
-    /// `[B, 3, H, W]` normalized pixels → `[B, columns]` log depths, and with a colour head
-    /// the `[B, 3·rows·cols]` colour layout.
-    pub fn forward(&self, pixels: Tensor<4>) -> (Tensor<2>, Option<Tensor<2>>) {
+    /// `[B, 3, H, W]` normalized pixels → `[B, columns]` log depths, with a colour head the
+    /// `[B, 3·rows·cols]` colour layout, and with a pair head the poses of rows `B/2..` seen
+    /// from rows `..B/2`.
+    fn forward(&self, pixels: Tensor<4>) -> Predicted {
         let p = self.encoder.forward(pixels).patch_tokens();
         let [b, n, c] = p.dims();
+        let pairs = self.pair.as_ref().map(|h| {
+            let half = b / 2;
+            h.forward(
+                p.clone().narrow(0, 0, half),
+                p.clone().narrow(0, half, half),
+            )
+        });
         let flat = p.reshape([b, n * c]);
-        let colour = self.colour.as_ref().map(|h| h.forward(flat.clone()));
-        (self.head.forward(flat), colour)
+        let colours = self.colour.as_ref().map(|h| h.forward(flat.clone()));
+        Predicted {
+            depths: self.head.forward(flat),
+            colours,
+            pairs,
+        }
     }
 }
 
@@ -116,8 +146,12 @@ pub fn colour_layout(img: &[f32], h: usize, w: usize) -> Vec<f32> {
 
 /// Rendered views as the loader would give them (u8 of the [0, 1] frame) and their labels.
 pub struct Pool {
+    /// Views in item order; with pairs, each item's first view then its second.
     pixels: Vec<u8>,
     depths: Vec<f32>,
+    /// [`PAIR_LABELS`] per item, when items are pairs.
+    pairs: Option<Vec<f32>>,
+    /// Items (views, or pairs of views).
     len: usize,
     size: [usize; 2],
     columns: usize,
@@ -131,37 +165,53 @@ const DEPTH_RANGE: (f64, f64) = (0.1, 12.0);
 const MIN_CLEARANCE: f64 = 0.2;
 
 /// A pose a robot could be at: near the recorded route (off it by up to a few decimetres and
-/// turned, as a deployed robot drifts) when the world has one, else anywhere free.
-fn sample_pose(world: &World, route: Option<&[Pose]>, rng: &mut SplitMix64) -> Pose {
+/// turned, as a deployed robot drifts) when the world has one, else anywhere free; with the
+/// index of the route pose it was drawn near.
+fn sample_pose(
+    world: &World,
+    route: Option<&[Pose]>,
+    rng: &mut SplitMix64,
+) -> (Pose, Option<usize>) {
     let (nx, ny) = world.grid_size();
     let (wx, wy) = (nx as f64 * world.cell(), ny as f64 * world.cell());
     for _ in 0..200 {
-        let pose = match route {
+        let (pose, along) = match route {
             Some(r) if !r.is_empty() && rng.next_f64() < 0.8 => {
-                let p = r[rng.below(r.len() as u64) as usize];
+                let i = rng.below(r.len() as u64) as usize;
+                let p = r[i];
                 let off = 0.2 * rng.normal();
-                Pose {
+                let pose = Pose {
                     x: p.x - off * p.yaw.sin(),
                     y: p.y + off * p.yaw.cos(),
                     yaw: p.yaw + 0.5 * rng.normal(),
-                }
+                };
+                (pose, Some(i))
             }
-            _ => Pose {
-                x: rng.uniform(0.0, wx),
-                y: rng.uniform(0.0, wy),
-                yaw: rng.uniform(-std::f64::consts::PI, std::f64::consts::PI),
-            },
+            _ => {
+                let pose = Pose {
+                    x: rng.uniform(0.0, wx),
+                    y: rng.uniform(0.0, wy),
+                    yaw: rng.uniform(-std::f64::consts::PI, std::f64::consts::PI),
+                };
+                (pose, None)
+            }
         };
         if world.clearance(pose.x, pose.y, 1.0) >= MIN_CLEARANCE {
-            return pose;
+            return (pose, along);
         }
     }
     // Every world has free space near its route; this only guards a degenerate world.
-    route.and_then(|r| r.first().copied()).unwrap_or(Pose {
-        x: wx / 2.0,
-        y: wy / 2.0,
-        yaw: 0.0,
-    })
+    match route.and_then(|r| r.first().copied()) {
+        Some(p) => (p, Some(0)),
+        None => (
+            Pose {
+                x: wx / 2.0,
+                y: wy / 2.0,
+                yaw: 0.0,
+            },
+            None,
+        ),
+    }
 }
 
 impl Pool {
@@ -178,48 +228,81 @@ impl Pool {
             size: cfg.image_size,
             crop_aspect: cfg.crop_aspect,
         };
-        let views: Vec<(Vec<u8>, Vec<f32>)> = (0..cfg.images)
+        let pairs = cfg.pair_weight > 0.0;
+        let view = |world: &World, pose: Pose| -> anyhow::Result<(Vec<u8>, Vec<f32>)> {
+            let img = render(world, pose, cam);
+            let mut jpeg = Vec::new();
+            image::codecs::jpeg::JpegEncoder::new_with_quality(&mut jpeg, jpeg_quality)
+                .encode_image(&img)
+                .context("pretrain: JPEG encoding")?;
+            let decoded = image::load_from_memory(&jpeg).context("pretrain: JPEG decoding")?;
+            let frame = frame_from_image(
+                &decoded,
+                ImageKind::Rgb,
+                &spec,
+                Path::new("<pretrain view>"),
+            )?;
+            let px = frame
+                .iter()
+                .map(|v| (v.clamp(0.0, 1.0) * 255.0).round() as u8)
+                .collect();
+            let d = column_depths(world, pose, cam, cfg.columns)
+                .into_iter()
+                .map(|d| d.clamp(DEPTH_RANGE.0, DEPTH_RANGE.1).ln() as f32)
+                .collect();
+            Ok((px, d))
+        };
+        type Item = (Vec<(Vec<u8>, Vec<f32>)>, Option<[f32; PAIR_LABELS]>);
+        let items: Vec<Item> = (0..cfg.images)
             .into_par_iter()
             .map(|i| {
                 let mut rng = SplitMix64::derive(cfg.seed, &[0x9e7, i as u64]);
-                let (world, route) = &worlds[rng.below(worlds.len() as u64) as usize];
-                let pose = sample_pose(world, route.as_deref(), &mut rng);
-                let img = render(world, pose, cam);
-                let mut jpeg = Vec::new();
-                image::codecs::jpeg::JpegEncoder::new_with_quality(&mut jpeg, jpeg_quality)
-                    .encode_image(&img)
-                    .context("pretrain: JPEG encoding")?;
-                let decoded = image::load_from_memory(&jpeg).context("pretrain: JPEG decoding")?;
-                let frame = frame_from_image(
-                    &decoded,
-                    ImageKind::Rgb,
-                    &spec,
-                    Path::new("<pretrain view>"),
-                )?;
-                let px = frame
-                    .iter()
-                    .map(|v| (v.clamp(0.0, 1.0) * 255.0).round() as u8)
-                    .collect();
-                let d = column_depths(world, pose, cam, cfg.columns)
-                    .into_iter()
-                    .map(|d| d.clamp(DEPTH_RANGE.0, DEPTH_RANGE.1).ln() as f32)
-                    .collect();
-                Ok((px, d))
+                loop {
+                    let (world, route) = &worlds[rng.below(worlds.len() as u64) as usize];
+                    let (pose, along) = sample_pose(world, route.as_deref(), &mut rng);
+                    if !pairs {
+                        return Ok((vec![view(world, pose)?], None));
+                    }
+                    let route = route.as_deref().zip(along);
+                    // A pose boxed in by walls has no partner: draw another.
+                    if let Some(b) = sample_partner(world, route, pose, MIN_CLEARANCE, &mut rng) {
+                        let views = vec![view(world, pose)?, view(world, b)?];
+                        return Ok((views, Some(pair_labels(pose, b))));
+                    }
+                }
             })
             .collect::<anyhow::Result<_>>()?;
+        let per_item = if pairs { 2 } else { 1 };
         let mut pool = Pool {
-            pixels: Vec::with_capacity(views.len() * 3 * cfg.image_size[0] * cfg.image_size[1]),
-            depths: Vec::with_capacity(views.len() * cfg.columns),
-            len: views.len(),
+            pixels: Vec::with_capacity(
+                items.len() * per_item * 3 * cfg.image_size[0] * cfg.image_size[1],
+            ),
+            depths: Vec::with_capacity(items.len() * per_item * cfg.columns),
+            pairs: pairs.then(|| Vec::with_capacity(items.len() * PAIR_LABELS)),
+            len: items.len(),
             size: cfg.image_size,
             columns: cfg.columns,
             colour: cfg.colour_weight > 0.0,
         };
-        for (px, d) in views {
-            pool.pixels.extend_from_slice(&px);
-            pool.depths.extend_from_slice(&d);
+        for (views, labels) in items {
+            for (px, d) in views {
+                pool.pixels.extend_from_slice(&px);
+                pool.depths.extend_from_slice(&d);
+            }
+            if let (Some(all), Some(l)) = (pool.pairs.as_mut(), labels) {
+                all.extend_from_slice(&l);
+            }
         }
         Ok(pool)
+    }
+
+    /// Views per item.
+    fn per_item(&self) -> usize {
+        if self.pairs.is_some() {
+            2
+        } else {
+            1
+        }
     }
 
     /// View `i` as a [0, 1] frame `[3, H, W]`.
@@ -231,50 +314,78 @@ impl Pool {
             .collect()
     }
 
-    /// Views `idx` as a normalized batch, its depth labels and, when the pool has them, its
-    /// colour layouts (of the augmented views); `aug` (a seed) draws a horizontal flip (which mirrors the depths) and a
-    /// colour jitter per view, as training augments frames.
+    /// Items `idx` as a normalized batch (with pairs: every item's first view, then every
+    /// item's second view), its depth labels, when the pool has them its colour layouts (of
+    /// the augmented views) and pair labels; `aug` (a seed) draws a horizontal flip (which
+    /// mirrors the depths and the pair's pose) and a colour jitter per item, as training
+    /// augments frames. Both views of a pair share them: one camera took both.
     fn batch(&self, idx: &[usize], aug: Option<u64>, device: &Device) -> Batch {
         let [h, w] = self.size;
-        let n = 3 * h * w;
-        let mut px = Vec::with_capacity(idx.len() * n);
-        let mut labels = Vec::with_capacity(idx.len() * self.columns);
-        let mut colours = Vec::with_capacity(if self.colour {
-            idx.len() * COLOUR_LABELS
-        } else {
-            0
-        });
+        let per = self.per_item();
+        let rows = idx.len() * per;
+        let mut px = vec![Vec::new(); per];
+        let mut labels = vec![Vec::new(); per];
+        let mut colours = vec![Vec::new(); per];
+        let mut pair_labels = Vec::with_capacity(idx.len() * PAIR_LABELS);
         for (k, &i) in idx.iter().enumerate() {
-            let mut img = self.view(i);
-            let mut d = self.depths[i * self.columns..(i + 1) * self.columns].to_vec();
-            if let Some(seed) = aug {
-                let mut r = SplitMix64::derive(seed, &[k as u64]);
-                if r.next_f64() < 0.5 {
+            let (flip, jitter) = match aug {
+                Some(seed) => {
+                    let mut r = SplitMix64::derive(seed, &[k as u64]);
+                    let flip = r.next_f64() < 0.5;
+                    let j = Jitter {
+                        brightness: r.uniform(0.6, 1.4) as f32,
+                        contrast: r.uniform(0.6, 1.4) as f32,
+                        saturation: r.uniform(0.6, 1.4) as f32,
+                        hue: (r.uniform(-0.15, 0.15) * std::f64::consts::TAU) as f32,
+                    };
+                    (flip, Some(j))
+                }
+                None => (false, None),
+            };
+            for v in 0..per {
+                let at = i * per + v;
+                let mut img = self.view(at);
+                let mut d = self.depths[at * self.columns..(at + 1) * self.columns].to_vec();
+                if flip {
                     flip_horizontal(&mut img, w);
                     d.reverse();
                 }
-                let j = Jitter {
-                    brightness: r.uniform(0.6, 1.4) as f32,
-                    contrast: r.uniform(0.6, 1.4) as f32,
-                    saturation: r.uniform(0.6, 1.4) as f32,
-                    hue: (r.uniform(-0.15, 0.15) * std::f64::consts::TAU) as f32,
-                };
-                color_jitter(&mut img, &j);
+                if let Some(j) = &jitter {
+                    color_jitter(&mut img, j);
+                }
+                if self.colour {
+                    colours[v].extend(colour_layout(&img, h, w));
+                }
+                normalize(&mut img);
+                px[v].extend_from_slice(&img);
+                labels[v].extend_from_slice(&d);
             }
-            if self.colour {
-                colours.extend(colour_layout(&img, h, w));
+            if let Some(all) = &self.pairs {
+                let mut l = all[i * PAIR_LABELS..(i + 1) * PAIR_LABELS].to_vec();
+                if flip {
+                    mirror_labels(&mut l);
+                }
+                pair_labels.extend(l);
             }
-            normalize(&mut img);
-            px.extend_from_slice(&img);
-            labels.extend_from_slice(&d);
         }
-        let b = idx.len();
         Batch {
-            pixels: Tensor::from_data(TensorData::new(px, [b, 3, h, w]), device),
-            depths: Tensor::from_data(TensorData::new(labels, [b, self.columns]), device),
-            colours: self
-                .colour
-                .then(|| Tensor::from_data(TensorData::new(colours, [b, COLOUR_LABELS]), device)),
+            pixels: Tensor::from_data(TensorData::new(px.concat(), [rows, 3, h, w]), device),
+            depths: Tensor::from_data(
+                TensorData::new(labels.concat(), [rows, self.columns]),
+                device,
+            ),
+            colours: self.colour.then(|| {
+                Tensor::from_data(
+                    TensorData::new(colours.concat(), [rows, COLOUR_LABELS]),
+                    device,
+                )
+            }),
+            pairs: self.pairs.is_some().then(|| {
+                Tensor::from_data(
+                    TensorData::new(pair_labels, [idx.len(), PAIR_LABELS]),
+                    device,
+                )
+            }),
         }
     }
 }
@@ -284,6 +395,7 @@ struct Batch {
     pixels: Tensor<4>,
     depths: Tensor<2>,
     colours: Option<Tensor<2>>,
+    pairs: Option<Tensor<2>>,
 }
 
 /// How pretraining went, written next to the weights as `pretrain.json`.
@@ -299,6 +411,21 @@ pub struct PretrainReport {
     pub val_colour_mse_start: Option<f64>,
     pub val_colour_mse_end: Option<f64>,
     pub val_colour_label_variance: Option<f64>,
+    /// The same three for the pair labels, and the held-out bearing error (degrees) first
+    /// and last, when pairs are pretrained.
+    #[serde(default)]
+    pub val_pair_mse_start: Option<f64>,
+    #[serde(default)]
+    pub val_pair_mse_end: Option<f64>,
+    #[serde(default)]
+    pub val_pair_label_variance: Option<f64>,
+    #[serde(default)]
+    pub val_bearing_error_deg_start: Option<f64>,
+    #[serde(default)]
+    pub val_bearing_error_deg_end: Option<f64>,
+    /// The bearing error of always answering "straight ahead", for reference.
+    #[serde(default)]
+    pub val_bearing_error_deg_ahead: Option<f64>,
     pub seconds: f64,
     pub render_seconds: f64,
 }
@@ -307,26 +434,52 @@ fn mse(pred: Tensor<2>, y: Tensor<2>) -> Tensor<1> {
     (pred - y).square().mean()
 }
 
-/// Held-out (depth, colour) MSE.
-fn val_mse(
+/// Held-out scores: the MSE of each label kind the model predicts, and the pairs' bearing
+/// error in degrees.
+#[derive(Debug, Clone, Copy)]
+struct Scores {
+    depth: f64,
+    colour: Option<f64>,
+    pair: Option<f64>,
+    bearing_deg: Option<f64>,
+}
+
+fn val_scores(
     model: &DepthProbe,
     pool: &Pool,
     val: &[usize],
     batch: usize,
     dev: &Device,
-) -> (f64, Option<f64>) {
+) -> Scores {
     let inner = model.valid();
-    let (mut depth, mut colour) = (0.0, 0.0);
+    let (mut depth, mut colour, mut pair, mut bearing) = (0.0, 0.0, 0.0, 0.0);
     for chunk in val.chunks(batch) {
         let b = pool.batch(chunk, None, dev);
-        let (d, c) = inner.forward(b.pixels);
-        depth += mse(d, b.depths).into_scalar::<f32>() as f64 * chunk.len() as f64;
-        if let (Some(c), Some(y)) = (c, b.colours) {
-            colour += mse(c, y).into_scalar::<f32>() as f64 * chunk.len() as f64;
+        let p = inner.forward(b.pixels);
+        let n = chunk.len() as f64;
+        depth += mse(p.depths, b.depths).into_scalar::<f32>() as f64 * n;
+        if let (Some(c), Some(y)) = (p.colours, b.colours) {
+            colour += mse(c, y).into_scalar::<f32>() as f64 * n;
+        }
+        if let (Some(q), Some(y)) = (p.pairs, b.pairs) {
+            let (qv, yv) = (
+                q.to_data().try_to_vec::<f32>(),
+                y.to_data().try_to_vec::<f32>(),
+            );
+            if let (Ok(qv), Ok(yv)) = (qv, yv) {
+                bearing += bearing_error_deg(&qv, &yv) * n;
+            }
+            pair += mse(q, y).into_scalar::<f32>() as f64 * n;
         }
     }
     let n = val.len().max(1) as f64;
-    (depth / n, inner.colour.is_some().then_some(colour / n))
+    let pairs = inner.pair.is_some();
+    Scores {
+        depth: depth / n,
+        colour: inner.colour.is_some().then_some(colour / n),
+        pair: pairs.then_some(pair / n),
+        bearing_deg: pairs.then_some(bearing / n),
+    }
 }
 
 /// The mean over components of each component's variance in `rows` (`dims` values each).
@@ -360,6 +513,11 @@ pub fn pretrain(
         "pretrain: colour_weight = {} must be finite and ≥ 0",
         cfg.colour_weight
     );
+    anyhow::ensure!(
+        cfg.pair_weight.is_finite() && cfg.pair_weight >= 0.0,
+        "pretrain: pair_weight = {} must be finite and ≥ 0",
+        cfg.pair_weight
+    );
     let start = Instant::now();
     let pool = Pool::render(worlds, cam, 90, cfg)?;
     let render_seconds = start.elapsed().as_secs_f64();
@@ -371,15 +529,27 @@ pub fn pretrain(
     let n_train = cfg.images - cfg.val_images;
     let val: Vec<usize> = (n_train..cfg.images).collect();
     // One variance over all columns' log depths (the depths are alike across columns).
-    let variance = label_variance(&pool.depths[n_train * cfg.columns..], 1);
+    let per = pool.per_item();
+    let variance = label_variance(&pool.depths[n_train * per * cfg.columns..], 1);
     let with_colour = pool.colour;
     let colour_variance = with_colour.then(|| {
         let [h, w] = cfg.image_size;
-        let layouts: Vec<f32> = val
-            .iter()
-            .flat_map(|&i| colour_layout(&pool.view(i), h, w))
+        let layouts: Vec<f32> = (n_train * per..cfg.images * per)
+            .flat_map(|i| colour_layout(&pool.view(i), h, w))
             .collect();
         label_variance(&layouts, COLOUR_LABELS)
+    });
+    let pair_variance = pool
+        .pairs
+        .as_ref()
+        .map(|l| label_variance(&l[n_train * PAIR_LABELS..], PAIR_LABELS));
+    let ahead = pool.pairs.as_ref().map(|l| {
+        let held_out = &l[n_train * PAIR_LABELS..];
+        let straight: Vec<f32> = held_out
+            .chunks(PAIR_LABELS)
+            .flat_map(|_| [1.0, 0.0, 1.0, 0.0, 0.0])
+            .collect();
+        bearing_error_deg(&straight, held_out)
     });
     device.seed(mix64(cfg.seed ^ 0x5e7));
     let ad = device.clone().autodiff();
@@ -390,15 +560,22 @@ pub fn pretrain(
         encoder: cfg.encoder.init(&ad),
         head: LinearConfig::new(flat, cfg.columns).init(&ad),
         colour: with_colour.then(|| LinearConfig::new(flat, COLOUR_LABELS).init(&ad)),
+        pair: pair_variance.map(|_| PairHead::new((h / p) * (w / p), cfg.encoder.hidden_size, &ad)),
     };
-    let describe = |(d, c): (f64, Option<f64>)| {
-        let mut s = format!("held-out log-depth MSE {d:.4} (label variance {variance:.4})");
-        if let (Some(c), Some(v)) = (c, colour_variance) {
+    let describe = |sc: Scores| {
+        let mut s = format!(
+            "held-out log-depth MSE {:.4} (label variance {variance:.4})",
+            sc.depth
+        );
+        if let (Some(c), Some(v)) = (sc.colour, colour_variance) {
             s += &format!(", colour-layout MSE {c:.5} (label variance {v:.5})");
+        }
+        if let (Some(m), Some(v), Some(deg)) = (sc.pair, pair_variance, sc.bearing_deg) {
+            s += &format!(", pair MSE {m:.4} (label variance {v:.4}), bearing error {deg:.1}°");
         }
         s
     };
-    let start_mse = val_mse(&model, &pool, &val, cfg.batch, device);
+    let start_mse = val_scores(&model, &pool, &val, cfg.batch, device);
     log(&describe(start_mse));
     let mut opt = AdamW::new(AdamWConfig::default());
     let sched = ScheduleConfig {
@@ -407,17 +584,17 @@ pub fn pretrain(
         min_lr: cfg.lr * 0.01,
     };
     let mut rng = SplitMix64::derive(cfg.seed, &[0xba7c]);
-    let mut running = None::<(f64, f64)>;
+    let mut running = None::<(f64, f64, f64)>;
     let log_every = (cfg.steps / 20).max(1);
     for step in 0..cfg.steps {
         let idx: Vec<usize> = (0..cfg.batch)
             .map(|_| rng.below(n_train as u64) as usize)
             .collect();
         let b = pool.batch(&idx, Some(rng.next_u64()), &ad);
-        let (d, c) = model.forward(b.pixels);
-        let depth_loss = mse(d, b.depths);
+        let pred = model.forward(b.pixels);
+        let depth_loss = mse(pred.depths, b.depths);
         let l = depth_loss.clone().into_scalar::<f32>() as f64;
-        let (loss, lc) = match (c, b.colours) {
+        let (loss, lc) = match (pred.colours, b.colours) {
             (Some(c), Some(y)) => {
                 let colour_loss = mse(c, y);
                 let lc = colour_loss.clone().into_scalar::<f32>() as f64;
@@ -425,43 +602,62 @@ pub fn pretrain(
             }
             _ => (depth_loss, 0.0),
         };
+        let (loss, lp) = match (pred.pairs, b.pairs) {
+            (Some(q), Some(y)) => {
+                let pair_loss = mse(q, y);
+                let lp = pair_loss.clone().into_scalar::<f32>() as f64;
+                (loss + pair_loss.mul_scalar(cfg.pair_weight), lp)
+            }
+            _ => (loss, 0.0),
+        };
         anyhow::ensure!(
-            l.is_finite() && lc.is_finite(),
-            "pretrain: loss became {l} (colour {lc}) at step {step}"
+            l.is_finite() && lc.is_finite() && lp.is_finite(),
+            "pretrain: loss became {l} (colour {lc}, pair {lp}) at step {step}"
         );
         let mut grads = grads_by_name(&model, &loss.backward());
         let norm = global_norm(&grads);
         clip_to_norm(&mut grads, norm, 1.0);
         let lr = lr_at(&sched, cfg.lr, step, cfg.warmup_steps, cfg.steps);
         model = opt.step(model, &grads, &move |_: &str| Some(lr));
-        let r = running.map_or((l, lc), |(a, b)| (0.9 * a + 0.1 * l, 0.9 * b + 0.1 * lc));
+        let r = running.map_or((l, lc, lp), |(a, b, c)| {
+            (0.9 * a + 0.1 * l, 0.9 * b + 0.1 * lc, 0.9 * c + 0.1 * lp)
+        });
         running = Some(r);
         if (step + 1) % log_every == 0 || step + 1 == cfg.steps {
-            let colour = if with_colour {
+            let mut colour = if with_colour {
                 format!(" colour MSE {:.5}", r.1)
             } else {
                 String::new()
             };
+            if pair_variance.is_some() {
+                colour += &format!(" pair MSE {:.4}", r.2);
+            }
             log(&format!(
                 "step {}/{} log-depth MSE {:.4}{colour} lr {lr:.2e} {:.0} views/s",
                 step + 1,
                 cfg.steps,
                 r.0,
-                ((step + 1) as usize * cfg.batch) as f64
+                ((step + 1) as usize * cfg.batch * per) as f64
                     / (start.elapsed().as_secs_f64() - render_seconds)
             ));
         }
     }
-    let end_mse = val_mse(&model, &pool, &val, cfg.batch, device);
+    let end_mse = val_scores(&model, &pool, &val, cfg.batch, device);
     log(&describe(end_mse));
     let report = PretrainReport {
         config: cfg.clone(),
-        val_mse_start: start_mse.0,
-        val_mse_end: end_mse.0,
+        val_mse_start: start_mse.depth,
+        val_mse_end: end_mse.depth,
         val_label_variance: variance,
-        val_colour_mse_start: start_mse.1,
-        val_colour_mse_end: end_mse.1,
+        val_colour_mse_start: start_mse.colour,
+        val_colour_mse_end: end_mse.colour,
         val_colour_label_variance: colour_variance,
+        val_pair_mse_start: start_mse.pair,
+        val_pair_mse_end: end_mse.pair,
+        val_pair_label_variance: pair_variance,
+        val_bearing_error_deg_start: start_mse.bearing_deg,
+        val_bearing_error_deg_end: end_mse.bearing_deg,
+        val_bearing_error_deg_ahead: ahead,
         seconds: start.elapsed().as_secs_f64(),
         render_seconds,
     };
