@@ -750,6 +750,8 @@ fn pretrain_encoder(a: PretrainArgs) -> Result<()> {
         columns: a.columns,
         colour_weight: a.colour_weight,
         pair_weight: a.pair_weight,
+        pair_d_model: tc.model.d_model,
+        pair_max_shift: tc.model.goal_fusion_max_shift,
         seed: a.seed,
     };
     let (_, mut cam) = vista::data::synth::preset_specs(preset);
@@ -758,8 +760,8 @@ fn pretrain_encoder(a: PretrainArgs) -> Result<()> {
     }
     let worlds = vista::data::synth::preset_worlds(preset, synth_seed)?;
     let device = a.backend.device().map_err(anyhow::Error::msg)?;
-    let (encoder, report) = pretrain(&cfg, &worlds, &cam, &device, &mut |l| println!("{l}"))?;
-    save(&encoder, &report, &a.out)?;
+    let (encoder, pair, report) = pretrain(&cfg, &worlds, &cam, &device, &mut |l| println!("{l}"))?;
+    save(&encoder, pair.as_ref(), &report, &a.out)?;
     let colour = match (
         report.val_colour_mse_start,
         report.val_colour_mse_end,

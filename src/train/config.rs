@@ -24,6 +24,11 @@ pub struct TrainConfig {
     pub backend: Backend,
     /// Initialize the encoder from a Hugging Face folder or Hub id (else random).
     pub init_encoder: Option<String>,
+    /// Also start the projector and goal fusion from that folder's `goal_fusion.safetensors`,
+    /// which the view-pair pretext of `vista-sim pretrain-encoder --pair-weight` writes: the
+    /// comparison of two views it trained (`train::view_pairs`). Needs `init_encoder` and
+    /// `model.goal_fusion`.
+    pub init_goal_fusion: bool,
     pub data: DataSection,
     pub model: VistaConfig,
     pub optim: OptimSection,
@@ -115,6 +120,7 @@ impl Default for TrainConfig {
             seed: 0,
             backend: Backend::Flex,
             init_encoder: None,
+            init_goal_fusion: false,
             data: DataSection::default(),
             model: VistaConfig::default(),
             optim: OptimSection::default(),
@@ -186,6 +192,13 @@ impl TrainConfig {
 
     pub fn validate(&self) -> Result<(), String> {
         self.model.validate()?;
+        if self.init_goal_fusion && (self.init_encoder.is_none() || !self.model.goal_fusion) {
+            return Err(
+                "init_goal_fusion needs init_encoder (the folder holding goal_fusion.safetensors) \
+                 and model.goal_fusion = true"
+                    .into(),
+            );
+        }
         if let Some(h) = self.data.synth_hfov_deg {
             if !(h.is_finite() && (5.0..170.0).contains(&h)) {
                 return Err(format!(

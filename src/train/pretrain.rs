@@ -34,7 +34,8 @@ use serde::Serialize;
 use super::optim::{clip_to_norm, global_norm, grads_by_name, AdamW, AdamWConfig};
 use super::schedule::{lr_at, ScheduleConfig};
 use super::view_pairs::{
-    bearing_error_deg, mirror_labels, pair_labels, sample_partner, PairHead, PAIR_LABELS,
+    bearing_error_deg, mirror_labels, pair_labels, sample_partner, PairHead, GOAL_FUSION_FILE,
+    PAIR_LABELS,
 };
 use crate::data::augment::{color_jitter, flip_horizontal, Jitter};
 use crate::data::config::ImageKind;
@@ -69,6 +70,12 @@ pub struct PretrainConfig {
     /// Weight of the view-pair loss; 0 = single views. With pairs, `images` counts pairs.
     #[serde(default)]
     pub pair_weight: f64,
+    /// The pair head's VISTA width (`model.d_model`) and goal fusion's widest shift
+    /// (`model.goal_fusion_max_shift`), so that its projector and goal fusion load into it.
+    #[serde(default)]
+    pub pair_d_model: usize,
+    #[serde(default)]
+    pub pair_max_shift: usize,
     pub seed: u64,
 }
 
@@ -83,6 +90,8 @@ pub struct DepthProbe {
     pub head: Linear,
     pub colour: Option<Linear>,
     pub pair: Option<PairHead>,
+    /// The patch grid (rows, columns).
+    grid: (usize, usize),
 }
 
 /// What [`DepthProbe::forward`] predicts for a batch.
@@ -100,11 +109,13 @@ impl DepthProbe {
     fn forward(&self, pixels: Tensor<4>) -> Predicted {
         let p = self.encoder.forward(pixels).patch_tokens();
         let [b, n, c] = p.dims();
+        let grid = self.grid;
         let pairs = self.pair.as_ref().map(|h| {
             let half = b / 2;
             h.forward(
                 p.clone().narrow(0, 0, half),
                 p.clone().narrow(0, half, half),
+                grid,
             )
         });
         let flat = p.reshape([b, n * c]);
@@ -503,7 +514,7 @@ pub fn pretrain(
     cam: &Camera,
     device: &Device,
     log: &mut dyn FnMut(&str),
-) -> anyhow::Result<(Dinov3, PretrainReport)> {
+) -> anyhow::Result<(Dinov3, Option<PairHead>, PretrainReport)> {
     anyhow::ensure!(
         cfg.val_images > 0 && cfg.val_images < cfg.images && cfg.batch > 0 && cfg.columns > 0,
         "pretrain: need 0 < val_images < images, a batch and at least one column"
@@ -518,12 +529,35 @@ pub fn pretrain(
         "pretrain: pair_weight = {} must be finite and ≥ 0",
         cfg.pair_weight
     );
+    let patches = (
+        cfg.image_size[0] / cfg.encoder.patch_size,
+        cfg.image_size[1] / cfg.encoder.patch_size,
+    );
+    anyhow::ensure!(
+        cfg.pair_weight == 0.0
+            || (cfg.pair_d_model > 0
+                && cfg.pair_max_shift < crate::model::goal_fusion::COLUMNS
+                && patches.0 % 2 == 0
+                && patches.1 % 2 == 0),
+        "pretrain: with pair_weight, pair_d_model ({}) must be > 0, pair_max_shift ({}) below {} \
+         and the patch grid {}×{} even",
+        cfg.pair_d_model,
+        cfg.pair_max_shift,
+        crate::model::goal_fusion::COLUMNS,
+        patches.0,
+        patches.1
+    );
     let start = Instant::now();
     let pool = Pool::render(worlds, cam, 90, cfg)?;
     let render_seconds = start.elapsed().as_secs_f64();
     log(&format!(
-        "rendered {} views of {} training worlds in {render_seconds:.1} s",
-        pool.len,
+        "rendered {} views{} of {} training worlds in {render_seconds:.1} s",
+        pool.len * pool.per_item(),
+        if pool.pairs.is_some() {
+            format!(" ({} pairs)", pool.len)
+        } else {
+            String::new()
+        },
         worlds.len()
     ));
     let n_train = cfg.images - cfg.val_images;
@@ -560,7 +594,16 @@ pub fn pretrain(
         encoder: cfg.encoder.init(&ad),
         head: LinearConfig::new(flat, cfg.columns).init(&ad),
         colour: with_colour.then(|| LinearConfig::new(flat, COLOUR_LABELS).init(&ad)),
-        pair: pair_variance.map(|_| PairHead::new((h / p) * (w / p), cfg.encoder.hidden_size, &ad)),
+        pair: pair_variance.map(|_| {
+            PairHead::new(
+                cfg.encoder.hidden_size,
+                (h / p, w / p),
+                cfg.pair_d_model,
+                cfg.pair_max_shift,
+                &ad,
+            )
+        }),
+        grid: (h / p, w / p),
     };
     let describe = |sc: Scores| {
         let mut s = format!(
@@ -661,14 +704,30 @@ pub fn pretrain(
         seconds: start.elapsed().as_secs_f64(),
         render_seconds,
     };
-    Ok((model.valid().encoder, report))
+    let model = model.valid();
+    Ok((model.encoder, model.pair, report))
 }
 
-/// Writes the encoder as a Hugging Face folder (`config.json`, `model.safetensors`) and the
-/// report as `pretrain.json`.
-pub fn save(encoder: &Dinov3, report: &PretrainReport, dir: &Path) -> anyhow::Result<()> {
+/// Writes the encoder as a Hugging Face folder (`config.json`, `model.safetensors`), the pair
+/// head's projector and goal fusion as [`GOAL_FUSION_FILE`], and the report as `pretrain.json`.
+pub fn save(
+    encoder: &Dinov3,
+    pair: Option<&PairHead>,
+    report: &PretrainReport,
+    dir: &Path,
+) -> anyhow::Result<()> {
     save_dinov3(encoder, &report.config.encoder, dir)
         .with_context(|| format!("writing the encoder to {}", dir.display()))?;
+    if let Some(head) = pair {
+        let path = dir.join(GOAL_FUSION_FILE);
+        crate::model::weights::write_safetensors(
+            &path,
+            &head.vista_tensors(),
+            &Default::default(),
+            crate::model::weights::Precision::F32,
+        )
+        .with_context(|| format!("writing {}", path.display()))?;
+    }
     crate::model::weights::write_atomic(
         &dir.join("pretrain.json"),
         serde_json::to_string_pretty(report)?.as_bytes(),

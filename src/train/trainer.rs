@@ -27,6 +27,7 @@ use crate::model::pretrained::{load_weights, read_config, WeightSource};
 use crate::model::vista::Vista;
 use crate::model::weights;
 use crate::rng::{mix64, SplitMix64};
+use crate::train::view_pairs::GOAL_FUSION_FILE;
 
 /// Where batches come from: the data loader, or anything that yields the same batches for the
 /// same (epoch, start) — the determinism contract resume relies on.
@@ -258,6 +259,9 @@ impl Trainer {
             .map_err(|e| anyhow::anyhow!("with the encoder of {source}: {e}"))?;
         let mut model = Self::init_model(config, device);
         model.encoder = load_weights(model.encoder, &st_path)?;
+        if config.init_goal_fusion {
+            model = load_goal_fusion(model, &st_path.with_file_name(GOAL_FUSION_FILE))?;
+        }
         smoke_forward(&model, config)
             .map_err(|e| anyhow::anyhow!("with the encoder of {source}: {e}"))?;
         Ok((model, diffs))
@@ -922,4 +926,30 @@ fn host_values(t: Tensor<1>, what: &str) -> anyhow::Result<Vec<f32>> {
 fn mask_count(mask: &Tensor<1>) -> usize {
     let v = plain(mask.clone()).sum().into_scalar::<f32>();
     v.round().max(0.0) as usize
+}
+
+/// `model` with its projector and goal fusion loaded (strictly) from `path`, a pair head's
+/// [`GOAL_FUSION_FILE`].
+fn load_goal_fusion(mut model: Vista, path: &Path) -> anyhow::Result<Vista> {
+    use anyhow::Context;
+    let (tensors, _) = weights::read_safetensors(path)
+        .with_context(|| format!("init_goal_fusion: reading {}", path.display()))?;
+    let part = |prefix: &str| -> std::collections::BTreeMap<String, weights::HostTensor> {
+        tensors
+            .iter()
+            .filter_map(|(k, v)| k.strip_prefix(prefix).map(|r| (r.to_string(), v.clone())))
+            .collect()
+    };
+    let source = path.display().to_string();
+    model.projector = weights::load(model.projector, &part("projector."), true, &source)
+        .with_context(|| format!("init_goal_fusion: projector from {source}"))?;
+    let fusion = model
+        .goal_fusion
+        .take()
+        .context("init_goal_fusion needs model.goal_fusion = true")?;
+    model.goal_fusion = Some(
+        weights::load(fusion, &part("goal_fusion."), true, &source)
+            .with_context(|| format!("init_goal_fusion: goal_fusion from {source}"))?,
+    );
+    Ok(model)
 }

@@ -6,15 +6,17 @@
 //! decoder moved that. Behaviour cloning only asks for the goal comparison at the few frames
 //! where the goal decides the way; every view pair here asks for it. The second view is drawn
 //! as a map node is met in deployment: mostly a later pose of the recorded route (turns
-//! included), seen from a pose that drifted off it, within line of sight. The head is goal
-//! fusion's scan correlation over the encoder's patch tokens, so the features learn to be
-//! matched the way the VISTA compares its goal.
+//! included), seen from a pose that drifted off it, within line of sight. The head is the
+//! VISTA's own projector and goal fusion (its scan correlation at sideways shifts), with one
+//! linear read-out, so the features learn to be matched the way the VISTA compares its goal,
+//! and the VISTA can start from the trained comparison (`init_goal_fusion`).
 
 use burn::module::Module;
 use burn::nn::{Linear, LinearConfig};
 use burn::tensor::{Device, Tensor};
 
 use crate::model::goal_fusion::GoalFusion;
+use crate::model::projector::Projector;
 use crate::rng::SplitMix64;
 use crate::sim::{Pose, World};
 
@@ -23,8 +25,9 @@ use crate::sim::{Pose, World};
 pub const PAIR_LABELS: usize = 5;
 /// Distances (m) a partner view is drawn at: the candidate nodes Algorithm 1 compares.
 pub const PAIR_DISTANCE: (f64, f64) = (0.3, 2.5);
-/// Sideways shifts the head correlates (of goal fusion's 16 columns), as the sim configs.
-const MAX_SHIFT: usize = 10;
+/// The file in a pretrained encoder folder that holds the pair head's `projector.*` and
+/// `goal_fusion.*` tensors, named as in the VISTA.
+pub const GOAL_FUSION_FILE: &str = "goal_fusion.safetensors";
 
 /// `b`'s pose in `a`'s frame as [`PAIR_LABELS`] values.
 pub fn pair_labels(a: Pose, b: Pose) -> [f32; PAIR_LABELS] {
@@ -111,26 +114,50 @@ pub fn sample_partner(
     None
 }
 
-/// Both views' patch tokens → [`PAIR_LABELS`] values, through goal fusion's scans and their
-/// correlations at sideways shifts.
+/// Both views' patch tokens → [`PAIR_LABELS`] values, through the VISTA's projector, goal
+/// fusion's scans and their correlations at sideways shifts, and a linear read-out.
 #[derive(Module, Debug)]
 pub struct PairHead {
-    pub fusion: GoalFusion,
+    pub projector: Projector,
+    pub goal_fusion: GoalFusion,
     pub out: Linear,
 }
 
 impl PairHead {
-    /// For views of `tokens` patch tokens of width `d`.
-    pub fn new(tokens: usize, d: usize, device: &Device) -> Self {
+    /// For encoder tokens of width `enc_dim` on a patch `grid`, a VISTA of width `d` and goal
+    /// fusion over `max_shift` columns.
+    pub fn new(
+        enc_dim: usize,
+        grid: (usize, usize),
+        d: usize,
+        max_shift: usize,
+        device: &Device,
+    ) -> Self {
         Self {
-            fusion: GoalFusion::new(tokens, d, MAX_SHIFT, device),
+            projector: Projector::new(enc_dim, d, device),
+            goal_fusion: GoalFusion::new((grid.0 / 2) * (grid.1 / 2), d, max_shift, device),
             out: LinearConfig::new(d, PAIR_LABELS).init(device),
         }
     }
 
-    /// `[B, T, d]` tokens of the first and second views → `[B, PAIR_LABELS]`.
-    pub fn forward(&self, first: Tensor<3>, second: Tensor<3>) -> Tensor<2> {
-        self.out.forward(self.fusion.forward(first, second))
+    /// `[B, h·w, C]` patch tokens of the first and second views on `grid` → `[B, PAIR_LABELS]`.
+    pub fn forward(&self, first: Tensor<3>, second: Tensor<3>, grid: (usize, usize)) -> Tensor<2> {
+        let (a, b) = (
+            self.projector.forward(first, grid),
+            self.projector.forward(second, grid),
+        );
+        self.out.forward(self.goal_fusion.forward(a, b))
+    }
+
+    /// The tensors a VISTA starts from: `projector.*` and `goal_fusion.*` (the read-out is the
+    /// pretext's own).
+    pub fn vista_tensors(
+        &self,
+    ) -> std::collections::BTreeMap<String, crate::model::weights::HostTensor> {
+        crate::model::weights::collect(self)
+            .into_iter()
+            .filter(|(name, _)| !name.starts_with("out."))
+            .collect()
     }
 }
 
