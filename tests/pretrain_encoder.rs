@@ -231,10 +231,11 @@ fn pair_pretraining_learns_where_the_second_camera_stands_and_a_vista_starts_fro
     // A goal fusion of another shape is refused naming the file.
     let mut wider = vista_for(&cfg, dir.path());
     wider.model.goal_fusion_max_shift += 1;
-    let err =
+    let Err(err) =
         Trainer::init_model_from_encoder(&mut wider, &src, EncoderConfigPolicy::Refuse, &device)
-            .err()
-            .expect("another shift must not load");
+    else {
+        panic!("another shift must not load");
+    };
     let msg = format!("{err:#}");
     assert!(
         msg.contains(GOAL_FUSION_FILE) && msg.contains("fc1"),
@@ -243,10 +244,11 @@ fn pair_pretraining_learns_where_the_second_camera_stands_and_a_vista_starts_fro
     // So is a folder without the file.
     std::fs::remove_file(dir.path().join(GOAL_FUSION_FILE)).unwrap();
     let mut missing = vista_for(&cfg, dir.path());
-    let err =
+    let Err(err) =
         Trainer::init_model_from_encoder(&mut missing, &src, EncoderConfigPolicy::Refuse, &device)
-            .err()
-            .expect("a missing file must fail");
+    else {
+        panic!("a missing file must fail");
+    };
     assert!(format!("{err:#}").contains(GOAL_FUSION_FILE), "{err:#}");
 }
 

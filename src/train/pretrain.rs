@@ -537,8 +537,8 @@ pub fn pretrain(
         cfg.pair_weight == 0.0
             || (cfg.pair_d_model > 0
                 && cfg.pair_max_shift < crate::model::goal_fusion::COLUMNS
-                && patches.0 % 2 == 0
-                && patches.1 % 2 == 0),
+                && patches.0.is_multiple_of(2)
+                && patches.1.is_multiple_of(2)),
         "pretrain: with pair_weight, pair_d_model ({}) must be > 0, pair_max_shift ({}) below {} \
          and the patch grid {}×{} even",
         cfg.pair_d_model,
