@@ -778,9 +778,11 @@ fn pretrain_encoder(a: PretrainArgs) -> Result<()> {
         report.val_pair_label_variance,
         report.val_bearing_error_deg_start,
         report.val_bearing_error_deg_end,
+        report.val_bearing_error_deg_ahead,
     ) {
-        (Some(s), Some(e), Some(v), Some(bs), Some(be)) => format!(
-            "; pair MSE {s:.4} → {e:.4}, label variance {v:.4}; bearing error {bs:.1}° → {be:.1}°"
+        (Some(s), Some(e), Some(v), Some(bs), Some(be), Some(ahead)) => format!(
+            "; pair MSE {s:.4} → {e:.4}, label variance {v:.4}; bearing error {bs:.1}° → \
+             {be:.1}° (straight ahead {ahead:.1}°)"
         ),
         _ => String::new(),
     };
