@@ -274,3 +274,27 @@ fn a_negative_pair_weight_is_rejected_by_name() {
     };
     assert!(err.to_string().contains("pair_weight"), "{err}");
 }
+
+#[test]
+fn a_world_without_room_for_a_pair_is_a_named_error() {
+    // One free cell of 0.5 m: a pose fits, no second camera 0.3 m or more away does.
+    let cell = World::from_ascii(
+        &["###", "#.#", "###"],
+        &WorldParams {
+            cell: 0.5,
+            ..WorldParams::indoor()
+        },
+        1,
+    )
+    .unwrap();
+    let Err(err) = pretrain(
+        &tiny_pairs_config(0.0, 1.0),
+        &[(cell, None)],
+        &camera(),
+        &Device::flex(),
+        &mut |_| {},
+    ) else {
+        panic!("no pair can be drawn");
+    };
+    assert!(err.to_string().contains("partner"), "{err}");
+}

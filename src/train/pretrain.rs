@@ -264,11 +264,13 @@ impl Pool {
             Ok((px, d))
         };
         type Item = (Vec<(Vec<u8>, Vec<f32>)>, Option<[f32; PAIR_LABELS]>);
+        // Poses drawn per item before a pool of pairs gives up.
+        const DRAWS: usize = 50;
         let items: Vec<Item> = (0..cfg.images)
             .into_par_iter()
             .map(|i| {
                 let mut rng = SplitMix64::derive(cfg.seed, &[0x9e7, i as u64]);
-                loop {
+                for _ in 0..DRAWS {
                     let (world, route) = &worlds[rng.below(worlds.len() as u64) as usize];
                     let (pose, along) = sample_pose(world, route.as_deref(), &mut rng);
                     if !pairs {
@@ -281,6 +283,10 @@ impl Pool {
                         return Ok((views, Some(pair_labels(pose, b))));
                     }
                 }
+                anyhow::bail!(
+                    "pretrain: view pair {i}: no pose of {DRAWS} drawn had a partner in sight \
+                     (worlds boxed in by walls?)"
+                )
             })
             .collect::<anyhow::Result<_>>()?;
         let per_item = if pairs { 2 } else { 1 };
