@@ -9,6 +9,7 @@ use std::collections::BinaryHeap;
 use anyhow::Context as _;
 
 use super::render::Pose;
+use super::robot::wrap_angle;
 use super::world::World;
 use crate::rng::SplitMix64;
 
@@ -282,11 +283,6 @@ fn smooth_path(pts: &[(f64, f64)], ds: f64, win: usize) -> Vec<(f64, f64)> {
         .collect()
 }
 
-fn wrap(a: f64) -> f64 {
-    let t = std::f64::consts::TAU;
-    a - t * ((a + std::f64::consts::PI) / t).floor()
-}
-
 /// Drives one robot and records `params.frames` poses at `params.rate_hz`.
 ///
 /// Tries a few independent drives (from sub-streams of `rng`) and returns the first that
@@ -379,7 +375,7 @@ impl<'p> Recorder<'p> {
             let look = (0.8 * *v + 2.0 * world.cell()).max(0.5);
             let ahead = (near + (look / ds).ceil() as usize).min(path.len() - 1);
             let (tx, ty) = path[ahead];
-            let alpha = wrap((ty - pose.y).atan2(tx - pose.x) - pose.yaw);
+            let alpha = wrap_angle((ty - pose.y).atan2(tx - pose.x) - pose.yaw);
             let dist = ((tx - pose.x).powi(2) + (ty - pose.y).powi(2))
                 .sqrt()
                 .max(1e-6);
@@ -414,7 +410,7 @@ impl<'p> Recorder<'p> {
                 pose.x += *v * dt * pose.yaw.cos();
                 pose.y += *v * dt * pose.yaw.sin();
             }
-            pose.yaw = wrap(yaw1);
+            pose.yaw = wrap_angle(yaw1);
             let c = world.clearance(pose.x, pose.y, params.radius * 2.0);
             anyhow::ensure!(
                 c >= params.radius,
@@ -598,9 +594,8 @@ pub fn drive_recovery(
         let mut start = None;
         for _ in 0..6 {
             let q = Pose {
-                x: p.x - off * p.yaw.sin(),
-                y: p.y + off * p.yaw.cos(),
-                yaw: wrap(p.yaw + turn),
+                yaw: wrap_angle(p.yaw + turn),
+                ..p.beside(off)
             };
             if world.clearance(q.x, q.y, 1.0) >= params.radius + 0.03 {
                 start = Some(q);

@@ -19,6 +19,18 @@ pub struct Pose {
     pub yaw: f64,
 }
 
+impl Pose {
+    /// The point `left` metres to this pose's left (negative: right), same heading: where a
+    /// robot drifted sideways off a recorded pose stands.
+    pub fn beside(self, left: f64) -> Pose {
+        Pose {
+            x: self.x - left * self.yaw.sin(),
+            y: self.y + left * self.yaw.cos(),
+            yaw: self.yaw,
+        }
+    }
+}
+
 /// The demo camera's horizontal field of view in degrees, which every synthetic preset uses:
 /// the default wherever a checkpoint or a data root records no camera of its own.
 pub const DEFAULT_HFOV_DEG: f64 = 90.0;

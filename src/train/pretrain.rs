@@ -90,8 +90,6 @@ pub struct DepthProbe {
     pub head: Linear,
     pub colour: Option<Linear>,
     pub pair: Option<PairHead>,
-    /// The patch grid (rows, columns).
-    grid: (usize, usize),
 }
 
 /// What [`DepthProbe::forward`] predicts for a batch.
@@ -107,9 +105,9 @@ impl DepthProbe {
     /// `[B, 3·rows·cols]` colour layout, and with a pair head the poses of rows `B/2..` seen
     /// from rows `..B/2`.
     fn forward(&self, pixels: Tensor<4>) -> Predicted {
-        let p = self.encoder.forward(pixels).patch_tokens();
+        let out = self.encoder.forward(pixels);
+        let (p, grid) = (out.patch_tokens(), out.grid);
         let [b, n, c] = p.dims();
-        let grid = self.grid;
         let pairs = self.pair.as_ref().map(|h| {
             let half = b / 2;
             h.forward(
@@ -192,9 +190,8 @@ fn sample_pose(
                 let p = r[i];
                 let off = 0.2 * rng.normal();
                 let pose = Pose {
-                    x: p.x - off * p.yaw.sin(),
-                    y: p.y + off * p.yaw.cos(),
                     yaw: p.yaw + 0.5 * rng.normal(),
+                    ..p.beside(off)
                 };
                 (pose, Some(i))
             }
@@ -451,6 +448,13 @@ fn mse(pred: Tensor<2>, y: Tensor<2>) -> Tensor<1> {
     (pred - y).square().mean()
 }
 
+/// An optional head's MSE against its labels and the value of it, when both are there.
+fn term(pred: Option<Tensor<2>>, y: Option<Tensor<2>>) -> Option<(Tensor<1>, f64)> {
+    let loss = mse(pred?, y?);
+    let value = loss.clone().into_scalar::<f32>() as f64;
+    Some((loss, value))
+}
+
 /// Held-out scores: the MSE of each label kind the model predicts, and the pairs' bearing
 /// error in degrees.
 #[derive(Debug, Clone, Copy)]
@@ -467,7 +471,7 @@ fn val_scores(
     val: &[usize],
     batch: usize,
     dev: &Device,
-) -> Scores {
+) -> anyhow::Result<Scores> {
     let inner = model.valid();
     let (mut depth, mut colour, mut pair, mut bearing) = (0.0, 0.0, 0.0, 0.0);
     for chunk in val.chunks(batch) {
@@ -479,24 +483,23 @@ fn val_scores(
             colour += mse(c, y).into_scalar::<f32>() as f64 * n;
         }
         if let (Some(q), Some(y)) = (p.pairs, b.pairs) {
-            let (qv, yv) = (
-                q.to_data().try_to_vec::<f32>(),
-                y.to_data().try_to_vec::<f32>(),
-            );
-            if let (Ok(qv), Ok(yv)) = (qv, yv) {
-                bearing += bearing_error_deg(&qv, &yv) * n;
-            }
+            let values = |t: &Tensor<2>| {
+                t.to_data()
+                    .try_to_vec::<f32>()
+                    .map_err(|e| anyhow::anyhow!("pretrain: reading the pair head's output: {e:?}"))
+            };
+            bearing += bearing_error_deg(&values(&q)?, &values(&y)?) * n;
             pair += mse(q, y).into_scalar::<f32>() as f64 * n;
         }
     }
     let n = val.len().max(1) as f64;
     let pairs = inner.pair.is_some();
-    Scores {
+    Ok(Scores {
         depth: depth / n,
         colour: inner.colour.is_some().then_some(colour / n),
         pair: pairs.then_some(pair / n),
         bearing_deg: pairs.then_some(bearing / n),
-    }
+    })
 }
 
 /// The mean over components of each component's variance in `rows` (`dims` values each).
@@ -600,7 +603,7 @@ pub fn pretrain(
         encoder: cfg.encoder.init(&ad),
         head: LinearConfig::new(flat, cfg.columns).init(&ad),
         colour: with_colour.then(|| LinearConfig::new(flat, COLOUR_LABELS).init(&ad)),
-        pair: pair_variance.map(|_| {
+        pair: pool.pairs.is_some().then(|| {
             PairHead::new(
                 cfg.encoder.hidden_size,
                 (h / p, w / p),
@@ -609,7 +612,6 @@ pub fn pretrain(
                 &ad,
             )
         }),
-        grid: (h / p, w / p),
     };
     let describe = |sc: Scores| {
         let mut s = format!(
@@ -624,7 +626,7 @@ pub fn pretrain(
         }
         s
     };
-    let start_mse = val_scores(&model, &pool, &val, cfg.batch, device);
+    let start_mse = val_scores(&model, &pool, &val, cfg.batch, device)?;
     log(&describe(start_mse));
     let mut opt = AdamW::new(AdamWConfig::default());
     let sched = ScheduleConfig {
@@ -643,22 +645,16 @@ pub fn pretrain(
         let pred = model.forward(b.pixels);
         let depth_loss = mse(pred.depths, b.depths);
         let l = depth_loss.clone().into_scalar::<f32>() as f64;
-        let (loss, lc) = match (pred.colours, b.colours) {
-            (Some(c), Some(y)) => {
-                let colour_loss = mse(c, y);
-                let lc = colour_loss.clone().into_scalar::<f32>() as f64;
-                (depth_loss + colour_loss.mul_scalar(cfg.colour_weight), lc)
-            }
-            _ => (depth_loss, 0.0),
-        };
-        let (loss, lp) = match (pred.pairs, b.pairs) {
-            (Some(q), Some(y)) => {
-                let pair_loss = mse(q, y);
-                let lp = pair_loss.clone().into_scalar::<f32>() as f64;
-                (loss + pair_loss.mul_scalar(cfg.pair_weight), lp)
-            }
-            _ => (loss, 0.0),
-        };
+        let mut loss = depth_loss;
+        let (mut lc, mut lp) = (0.0, 0.0);
+        if let Some((c, v)) = term(pred.colours, b.colours) {
+            loss = loss + c.mul_scalar(cfg.colour_weight);
+            lc = v;
+        }
+        if let Some((q, v)) = term(pred.pairs, b.pairs) {
+            loss = loss + q.mul_scalar(cfg.pair_weight);
+            lp = v;
+        }
         anyhow::ensure!(
             l.is_finite() && lc.is_finite() && lp.is_finite(),
             "pretrain: loss became {l} (colour {lc}, pair {lp}) at step {step}"
@@ -691,7 +687,7 @@ pub fn pretrain(
             ));
         }
     }
-    let end_mse = val_scores(&model, &pool, &val, cfg.batch, device);
+    let end_mse = val_scores(&model, &pool, &val, cfg.batch, device)?;
     log(&describe(end_mse));
     let report = PretrainReport {
         config: cfg.clone(),

@@ -15,6 +15,7 @@ use burn::module::Module;
 use burn::nn::{Linear, LinearConfig};
 use burn::tensor::{Device, Tensor};
 
+use crate::geometry::to_local;
 use crate::model::goal_fusion::GoalFusion;
 use crate::model::projector::Projector;
 use crate::rng::SplitMix64;
@@ -31,12 +32,10 @@ pub const GOAL_FUSION_FILE: &str = "goal_fusion.safetensors";
 
 /// `b`'s pose in `a`'s frame as [`PAIR_LABELS`] values.
 pub fn pair_labels(a: Pose, b: Pose) -> [f32; PAIR_LABELS] {
-    let (dx, dy) = (b.x - a.x, b.y - a.y);
-    let (s, c) = a.yaw.sin_cos();
-    let (fx, fy) = (c * dx + s * dy, -s * dx + c * dy);
+    let [fx, fy] = to_local([a.x, a.y], a.yaw, [b.x, b.y]);
     let d = fx.hypot(fy);
     let bearing = fy.atan2(fx);
-    let turn = (b.yaw - a.yaw).sin().atan2((b.yaw - a.yaw).cos());
+    let turn = b.yaw - a.yaw;
     [
         bearing.cos() as f32,
         bearing.sin() as f32,
@@ -87,9 +86,8 @@ pub fn sample_partner(
                 let p = r[j];
                 let off = 0.1 * rng.normal();
                 Pose {
-                    x: p.x - off * p.yaw.sin(),
-                    y: p.y + off * p.yaw.cos(),
                     yaw: p.yaw + 0.15 * rng.normal(),
+                    ..p.beside(off)
                 }
             }
             _ => {
