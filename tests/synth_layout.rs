@@ -145,7 +145,7 @@ fn bad_arguments_are_refused() {
 /// scenario kinds under training seeds (never an evaluation seed), driven along their route.
 #[test]
 fn sim_preset_drives_many_worlds_and_scenario_routes() {
-    use vista::data::synth::{DatasetSpec, Worlds, TRAIN_WORLD_SEED_BASE};
+    use vista::data::synth::{Worlds, TRAIN_WORLD_SEED_BASE};
     use vista::sim::{Scenario, ScenarioConfig};
     let dir = tempfile::tempdir().unwrap();
     let root = dir.path().join("sim");
@@ -175,7 +175,7 @@ fn sim_preset_drives_many_worlds_and_scenario_routes() {
         loop_laps: 1,
         ..ScenarioConfig::default()
     };
-    let sc = Scenario::with_config(DatasetSpec::route_kind(0), seeds[0], &cfg).unwrap();
+    let sc = Scenario::with_config(slow.route_kind(0), seeds[0], &cfg).unwrap();
     for t in ["traj_0000"] {
         let traj =
             vista::data::trajectory::Trajectory::load(&root.join("sim_slow").join(t)).unwrap();
@@ -207,4 +207,66 @@ fn sim_preset_drives_many_worlds_and_scenario_routes() {
     let ws: BTreeSet<u64> = (0..3).map(|w| wander.world_seed_of(0, w)).collect();
     assert_eq!(ws.len(), 3);
     assert_eq!(report.datasets[3].trajectories, 4);
+}
+
+/// The `sim-rooms` preset: `sim`'s datasets unchanged, plus `sim_rooms`, whose every world is
+/// a `rooms` scenario under a training seed of its own, driven along that scenario's route.
+#[test]
+fn sim_rooms_preset_adds_rooms_routes_only() {
+    use vista::data::synth::{route_worlds, Worlds, TRAIN_WORLD_SEED_BASE};
+    use vista::sim::{Scenario, ScenarioConfig, ScenarioKind};
+    let (sim, _) = preset_specs(Preset::Sim);
+    let (rooms, _) = preset_specs(Preset::SimRooms);
+    assert_eq!(rooms.len(), sim.len() + 1);
+    for (a, b) in sim.iter().zip(&rooms) {
+        assert_eq!((&a.name, a.worlds), (&b.name, b.worlds));
+    }
+    let extra = &rooms[sim.len()];
+    assert_eq!(extra.name, "sim_rooms");
+    assert_eq!(extra.worlds, Worlds::RoutesOf(ScenarioKind::Rooms, 100));
+    assert!((0..100).all(|w| extra.route_kind(w) == ScenarioKind::Rooms));
+    // Its worlds are new training worlds: no evaluation seed, none of `sim`'s.
+    let old: BTreeSet<u64> = route_worlds(Preset::Sim, 0).iter().map(|w| w.1).collect();
+    let all = route_worlds(Preset::SimRooms, 0);
+    let new: Vec<_> = all.iter().filter(|w| !old.contains(&w.1)).collect();
+    assert_eq!(new.len(), 100);
+    assert!(new
+        .iter()
+        .all(|&&(k, s)| k == ScenarioKind::Rooms && s >= TRAIN_WORLD_SEED_BASE));
+    assert_eq!(
+        all.iter().map(|w| w.1).collect::<BTreeSet<_>>().len(),
+        all.len()
+    );
+
+    // Generated small: sim_rooms' first trajectory drives its world 0's rooms route.
+    let dir = tempfile::tempdir().unwrap();
+    let root = dir.path().join("simrooms");
+    let mut args = SynthArgs::new(&root, Preset::SimRooms);
+    args.trajectories = Some(1);
+    args.worlds = Some(1);
+    args.frames = Some(40);
+    args.width = Some(32);
+    args.height = Some(24);
+    let report = run(&args).unwrap();
+    assert_eq!(report.datasets.len(), 5);
+    let cfg = ScenarioConfig {
+        drive: extra.drive.clone(),
+        loop_laps: 1,
+        ..ScenarioConfig::default()
+    };
+    let sc = Scenario::with_config(ScenarioKind::Rooms, extra.world_seed_of(0, 0), &cfg).unwrap();
+    let traj =
+        vista::data::trajectory::Trajectory::load(&root.join("sim_rooms/traj_0000")).unwrap();
+    let start = sc.recording[0];
+    assert_eq!(
+        (traj.positions[0][0], traj.positions[0][1]),
+        (start.x, start.y)
+    );
+    let last = traj.positions.last().unwrap();
+    assert!(
+        sc.recording
+            .iter()
+            .any(|q| (last[0] - q.x).abs() < 1e-9 && (last[1] - q.y).abs() < 1e-9),
+        "the drive leaves the rooms route"
+    );
 }

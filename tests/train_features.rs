@@ -247,3 +247,41 @@ fn training_the_last_encoder_layers_needs_a_frozen_encoder_that_deep() {
     let e = c.validate().unwrap_err();
     assert!(e.contains("optim.freeze_encoder"), "{e}");
 }
+
+/// `optim.freeze_goal_fusion`: a step moves the decoder and heads, never the projector or
+/// the goal fusion (the comparison `init_goal_fusion` loads), and the option needs a goal
+/// fusion to freeze.
+#[test]
+fn a_frozen_goal_fusion_stays_as_it_started() {
+    let _rng = crate::common::burn_rng();
+    let dir = tempfile::tempdir().unwrap();
+    run(&SynthArgs::new(dir.path(), Preset::Tiny)).unwrap();
+    let batches = batches(&loader(dir.path()));
+    let mut cfg = config(0);
+    cfg.model.goal_fusion = true;
+    cfg.optim.freeze_goal_fusion = true;
+    cfg.validate().unwrap();
+    let device = Device::flex();
+    let mut trainer = Trainer::new(cfg.clone(), Trainer::init_model(&cfg, &device), device);
+    let before = vista::model::weights::collect(&trainer.model);
+    assert!(before.keys().any(|k| k.starts_with("goal_fusion.")));
+    let (_, grads) = trainer.micro_step(&batches[0], 0).unwrap();
+    trainer.apply_gradients(grads, 1).unwrap();
+    let after = vista::model::weights::collect(&trainer.model);
+    let mut moved = 0;
+    for (name, t) in &before {
+        let frozen = name.starts_with("projector.")
+            || name.starts_with("goal_fusion.")
+            || name.starts_with("encoder.");
+        if frozen {
+            assert_eq!(t, &after[name], "{name} moved");
+        } else {
+            moved += (t != &after[name]) as usize;
+        }
+    }
+    assert!(moved > 10, "only {moved} trained tensors moved");
+
+    cfg.model.goal_fusion = false;
+    let e = cfg.validate().unwrap_err();
+    assert!(e.contains("optim.freeze_goal_fusion"), "{e}");
+}

@@ -67,6 +67,10 @@ pub struct OptimSection {
     /// graph, and the feature cache keeps the tokens entering the trained ones, so a frozen
     /// backbone's speed is kept while the features can still adapt to the task.
     pub train_last_encoder_layers: usize,
+    /// Do not train the projector and goal fusion. With `init_goal_fusion` the run keeps the
+    /// view comparison as its pretext trained it, so behaviour cloning cannot train it over;
+    /// the decoder and heads still learn to read it.
+    pub freeze_goal_fusion: bool,
     /// Global gradient-norm clipping (`clip_grad_norm_`, the paper's "max gradient norm 1.0");
     /// 0 disables it.
     pub clip_grad_norm: f64,
@@ -150,6 +154,7 @@ impl Default for OptimSection {
             encoder_lr_mult: 0.1,
             freeze_encoder: false,
             train_last_encoder_layers: 0,
+            freeze_goal_fusion: false,
             clip_grad_norm: 1.0,
             clip_grad_value: None,
             adamw: AdamWConfig::default(),
@@ -198,6 +203,9 @@ impl TrainConfig {
                  and model.goal_fusion = true"
                     .into(),
             );
+        }
+        if self.optim.freeze_goal_fusion && !self.model.goal_fusion {
+            return Err("optim.freeze_goal_fusion needs model.goal_fusion = true".into());
         }
         if let Some(h) = self.data.synth_hfov_deg {
             if !(h.is_finite() && (5.0..170.0).contains(&h)) {

@@ -39,6 +39,9 @@ pub enum Preset {
     /// generated buildings. World seeds are ≥ [`TRAIN_WORLD_SEED_BASE`], never an evaluation
     /// seed.
     Sim,
+    /// `sim` plus `sim_rooms`: 100 more worlds of the `rooms` kind only (0.3 m/s at 8 Hz, with
+    /// recovery drives), where the route turns at junctions that only the goal image tells.
+    SimRooms,
 }
 
 /// Scenario worlds of the `sim` preset use seeds from here up; the benchmark's evaluation
@@ -54,6 +57,8 @@ pub enum Worlds {
     /// `n` closed-loop scenario worlds of kinds sharp turn, rooms, loop in turn; trajectory t
     /// drives world t mod n along the scenario's route, from its start to its goal (one lap).
     Routes(usize),
+    /// `n` scenario worlds of one kind, each driven as [`Worlds::Routes`] drives its worlds.
+    RoutesOf(ScenarioKind, usize),
 }
 
 /// `vista-data synth`: generate the synthetic datasets.
@@ -152,7 +157,7 @@ impl DatasetSpec {
                 SplitMix64::derive(self.world_seed(seed), &[w as u64]).next_u64()
             }
             // Small, readable scenario seeds: base + a per-dataset block + w.
-            (Worlds::Routes(_), w) => {
+            (Worlds::Routes(_) | Worlds::RoutesOf(..), w) => {
                 let block = self.world_seed(seed) % 1000;
                 TRAIN_WORLD_SEED_BASE + block * 10_000 + w as u64
             }
@@ -160,17 +165,20 @@ impl DatasetSpec {
     }
 
     /// The scenario kind of route world `w`.
-    pub fn route_kind(w: usize) -> ScenarioKind {
-        [
-            ScenarioKind::SharpTurn,
-            ScenarioKind::Rooms,
-            ScenarioKind::Loop,
-        ][w % 3]
+    pub fn route_kind(&self, w: usize) -> ScenarioKind {
+        match self.worlds {
+            Worlds::RoutesOf(kind, _) => kind,
+            _ => [
+                ScenarioKind::SharpTurn,
+                ScenarioKind::Rooms,
+                ScenarioKind::Loop,
+            ][w % 3],
+        }
     }
 
     fn world_count(&self) -> usize {
         match self.worlds {
-            Worlds::Generated(n) | Worlds::Routes(n) => n.max(1),
+            Worlds::Generated(n) | Worlds::Routes(n) | Worlds::RoutesOf(_, n) => n.max(1),
         }
     }
 }
@@ -181,10 +189,9 @@ pub fn route_worlds(preset: Preset, seed: u64) -> Vec<(ScenarioKind, u64)> {
     let (specs, _) = preset_specs(preset);
     specs
         .iter()
-        .filter(|s| matches!(s.worlds, Worlds::Routes(_)))
+        .filter(|s| !matches!(s.worlds, Worlds::Generated(_)))
         .flat_map(|s| {
-            (0..s.world_count())
-                .map(move |w| (DatasetSpec::route_kind(w), s.world_seed_of(seed, w)))
+            (0..s.world_count()).map(move |w| (s.route_kind(w), s.world_seed_of(seed, w)))
         })
         .collect()
 }
@@ -203,7 +210,8 @@ pub fn preset_specs(preset: Preset) -> (Vec<DatasetSpec>, Camera) {
         ),
         Preset::Demo => ([10, 8, 8], 160, Camera::demo()),
         Preset::Large => ([60, 60, 60], 400, Camera::demo()),
-        Preset::Sim => return sim_specs(),
+        Preset::Sim => return sim_specs(0),
+        Preset::SimRooms => return sim_specs(100),
     };
     let slow = DriveParams {
         speed: 0.5,
@@ -291,7 +299,8 @@ pub fn preset_specs(preset: Preset) -> (Vec<DatasetSpec>, Camera) {
 
 /// The `sim` preset: route drives at three robot speeds in scenario worlds, and random drives
 /// through generated buildings (so the model also sees the robot off the route).
-fn sim_specs() -> (Vec<DatasetSpec>, Camera) {
+/// The `sim` preset's datasets, plus `sim_rooms` of `rooms_worlds` rooms routes when above 0.
+fn sim_specs(rooms_worlds: usize) -> (Vec<DatasetSpec>, Camera) {
     let robot = ScenarioConfig::default().drive;
     let route = |speed: f64, rate_hz: f64| DriveParams {
         speed,
@@ -346,7 +355,7 @@ fn sim_specs() -> (Vec<DatasetSpec>, Camera) {
         }),
         ..s
     };
-    let specs = vec![
+    let mut specs = vec![
         recovering(
             spec("sim_slow", Worlds::Routes(50), route(0.15, 8.0), 50),
             240,
@@ -361,6 +370,18 @@ fn sim_specs() -> (Vec<DatasetSpec>, Camera) {
         ),
         spec("sim_wander", Worlds::Generated(25), wander, 50),
     ];
+    if rooms_worlds > 0 {
+        let rooms = Worlds::RoutesOf(ScenarioKind::Rooms, rooms_worlds);
+        // 1,200 frames: the whole of a 40 m route at 0.3 m/s with its stops.
+        let drive = DriveParams {
+            frames: 1200,
+            ..route(0.3, 8.0)
+        };
+        specs.push(recovering(
+            spec("sim_rooms", rooms, drive, rooms_worlds),
+            240,
+        ));
+    }
     (specs, Camera::demo())
 }
 
@@ -388,13 +409,13 @@ impl Place {
         let ws = spec.world_seed_of(seed, w);
         match spec.worlds {
             Worlds::Generated(_) => Ok(Self::Generated(World::generate(&spec.world, ws)?)),
-            Worlds::Routes(_) => {
+            Worlds::Routes(_) | Worlds::RoutesOf(..) => {
                 let cfg = ScenarioConfig {
                     drive: spec.drive.clone(),
                     loop_laps: 1,
                     ..ScenarioConfig::default()
                 };
-                let sc = Scenario::with_config(DatasetSpec::route_kind(w), ws, &cfg)
+                let sc = Scenario::with_config(spec.route_kind(w), ws, &cfg)
                     .with_context(|| format!("dataset {} world {w}", spec.name))?;
                 Ok(Self::Route(Box::new(sc)))
             }
@@ -537,6 +558,7 @@ fn resolve_args(args: &SynthArgs) -> anyhow::Result<(Vec<DatasetSpec>, Camera)> 
             s.worlds = match s.worlds {
                 Worlds::Generated(_) => Worlds::Generated(n),
                 Worlds::Routes(_) => Worlds::Routes(n),
+                Worlds::RoutesOf(kind, _) => Worlds::RoutesOf(kind, n),
             };
         }
     }
