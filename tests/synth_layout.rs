@@ -141,6 +141,23 @@ fn bad_arguments_are_refused() {
     assert!(run(&a).is_err());
 }
 
+/// A sim preset cut to seconds: `trajectories` per dataset over `worlds` worlds, 40 frames
+/// of 32 × 24.
+fn small_sim(
+    root: &std::path::Path,
+    preset: Preset,
+    trajectories: usize,
+    worlds: usize,
+) -> SynthArgs {
+    let mut args = SynthArgs::new(root, preset);
+    args.trajectories = Some(trajectories);
+    args.worlds = Some(worlds);
+    args.frames = Some(40);
+    args.width = Some(32);
+    args.height = Some(24);
+    args
+}
+
 /// The `sim` preset: trajectory t drives world t mod n; route worlds are the benchmark's
 /// scenario kinds under training seeds (never an evaluation seed), driven along their route.
 #[test]
@@ -149,13 +166,7 @@ fn sim_preset_drives_many_worlds_and_scenario_routes() {
     use vista::sim::{Scenario, ScenarioConfig};
     let dir = tempfile::tempdir().unwrap();
     let root = dir.path().join("sim");
-    let mut args = SynthArgs::new(&root, Preset::Sim);
-    args.trajectories = Some(4);
-    args.worlds = Some(3);
-    args.frames = Some(40);
-    args.width = Some(32);
-    args.height = Some(24);
-    let report = run(&args).unwrap();
+    let report = run(&small_sim(&root, Preset::Sim, 4, 3)).unwrap();
     assert_eq!(report.datasets.len(), 4);
     let (specs, _) = preset_specs(Preset::Sim);
     let slow = &specs[0];
@@ -241,13 +252,7 @@ fn sim_rooms_preset_adds_rooms_routes_only() {
     // Generated small: sim_rooms' first trajectory drives its world 0's rooms route.
     let dir = tempfile::tempdir().unwrap();
     let root = dir.path().join("simrooms");
-    let mut args = SynthArgs::new(&root, Preset::SimRooms);
-    args.trajectories = Some(1);
-    args.worlds = Some(1);
-    args.frames = Some(40);
-    args.width = Some(32);
-    args.height = Some(24);
-    let report = run(&args).unwrap();
+    let report = run(&small_sim(&root, Preset::SimRooms, 1, 1)).unwrap();
     assert_eq!(report.datasets.len(), 5);
     let cfg = ScenarioConfig {
         drive: extra.drive.clone(),

@@ -58,6 +58,13 @@ fn stored_bytes(t: &Trainer, n: u64) -> usize {
     n as usize * 4 * c * 4
 }
 
+/// The batches of one epoch of a freshly generated tiny dataset.
+fn tiny_batches() -> Vec<Batch> {
+    let dir = tempfile::tempdir().unwrap();
+    run(&SynthArgs::new(dir.path(), Preset::Tiny)).unwrap();
+    batches(&loader(dir.path()))
+}
+
 fn values(t: &burn::tensor::Tensor<1>) -> Vec<f32> {
     t.to_data().try_into_vec_as::<f32>().unwrap()
 }
@@ -164,9 +171,7 @@ fn the_feature_cache_is_refused_where_features_change_per_sample() {
 #[test]
 fn the_last_encoder_layer_trains_over_cached_tokens() {
     let _rng = crate::common::burn_rng();
-    let dir = tempfile::tempdir().unwrap();
-    run(&SynthArgs::new(dir.path(), Preset::Tiny)).unwrap();
-    let batches = batches(&loader(dir.path()));
+    let batches = tiny_batches();
     let device = Device::flex();
     let cfg_for = |bytes, last| {
         let mut cfg = config(bytes);
@@ -254,9 +259,7 @@ fn training_the_last_encoder_layers_needs_a_frozen_encoder_that_deep() {
 #[test]
 fn a_frozen_goal_fusion_stays_as_it_started() {
     let _rng = crate::common::burn_rng();
-    let dir = tempfile::tempdir().unwrap();
-    run(&SynthArgs::new(dir.path(), Preset::Tiny)).unwrap();
-    let batches = batches(&loader(dir.path()));
+    let batches = tiny_batches();
     let mut cfg = config(0);
     cfg.model.goal_fusion = true;
     cfg.optim.freeze_goal_fusion = true;
