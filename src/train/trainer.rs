@@ -27,7 +27,7 @@ use crate::model::pretrained::{load_weights, read_config, WeightSource};
 use crate::model::vista::Vista;
 use crate::model::weights;
 use crate::rng::{mix64, SplitMix64};
-use crate::train::view_pairs::GOAL_FUSION_FILE;
+use crate::train::view_pairs::{is_goal_fusion_tensor, GOAL_FUSION_FILE};
 
 /// Where batches come from: the data loader, or anything that yields the same batches for the
 /// same (epoch, start) — the determinism contract resume relies on.
@@ -139,11 +139,6 @@ impl Progress for Quiet {
 /// Whether the parameter `name` trains: every non-encoder parameter, and with the encoder's
 /// embeddings and first `f` of its `depth` layers frozen (`frozen = Some(f)`), those of layers
 /// `f..` and the final norm while any layer trains.
-/// The parameters `optim.freeze_goal_fusion` keeps: those `init_goal_fusion` loads.
-fn is_goal_fusion_param(name: &str) -> bool {
-    name.starts_with("projector.") || name.starts_with("goal_fusion.")
-}
-
 fn encoder_param_trained(name: &str, frozen: Option<usize>, depth: usize) -> bool {
     let (Some(rest), Some(f)) = (name.strip_prefix("encoder."), frozen) else {
         return true;
@@ -430,10 +425,11 @@ impl Trainer {
     ) -> Result<(f64, f64, f64), TrainError> {
         let o = &self.config.optim;
         let (frozen, depth) = (self.frozen_encoder_layers(), self.model.encoder.layer.len());
+        // `optim.freeze_goal_fusion` keeps what `init_goal_fusion` loads.
         let fusion_frozen = o.freeze_goal_fusion;
         let trained = move |name: &str| {
             encoder_param_trained(name, frozen, depth)
-                && !(fusion_frozen && is_goal_fusion_param(name))
+                && !(fusion_frozen && is_goal_fusion_tensor(name))
         };
         grads.retain(|name, _| trained(name));
         if let Some(v) = o.clip_grad_value {

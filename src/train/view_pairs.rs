@@ -30,6 +30,11 @@ pub const PAIR_DISTANCE: (f64, f64) = (0.3, 2.5);
 /// `goal_fusion.*` tensors, named as in the VISTA.
 pub const GOAL_FUSION_FILE: &str = "goal_fusion.safetensors";
 
+/// Whether a VISTA tensor (or parameter) is one [`GOAL_FUSION_FILE`] holds.
+pub fn is_goal_fusion_tensor(name: &str) -> bool {
+    name.starts_with("projector.") || name.starts_with("goal_fusion.")
+}
+
 /// `b`'s pose in `a`'s frame as [`PAIR_LABELS`] values.
 pub fn pair_labels(a: Pose, b: Pose) -> [f32; PAIR_LABELS] {
     let [fx, fy] = to_local([a.x, a.y], a.yaw, [b.x, b.y]);
@@ -154,7 +159,7 @@ impl PairHead {
     ) -> std::collections::BTreeMap<String, crate::model::weights::HostTensor> {
         crate::model::weights::collect(self)
             .into_iter()
-            .filter(|(name, _)| !name.starts_with("out."))
+            .filter(|(name, _)| is_goal_fusion_tensor(name))
             .collect()
     }
 }

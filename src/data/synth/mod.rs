@@ -298,8 +298,8 @@ pub fn preset_specs(preset: Preset) -> (Vec<DatasetSpec>, Camera) {
 }
 
 /// The `sim` preset: route drives at three robot speeds in scenario worlds, and random drives
-/// through generated buildings (so the model also sees the robot off the route).
-/// The `sim` preset's datasets, plus `sim_rooms` of `rooms_worlds` rooms routes when above 0.
+/// through generated buildings (so the model also sees the robot off the route); with
+/// `rooms_worlds` > 0 also `sim_rooms`, that many rooms routes (`sim-rooms`).
 fn sim_specs(rooms_worlds: usize) -> (Vec<DatasetSpec>, Camera) {
     let robot = ScenarioConfig::default().drive;
     let route = |speed: f64, rate_hz: f64| DriveParams {
