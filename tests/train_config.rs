@@ -76,6 +76,26 @@ fn a_negative_or_nan_turn_weight_is_rejected_by_name() {
 }
 
 #[test]
+fn the_action_norm_is_l2_or_l1_and_anything_else_is_rejected_by_name() {
+    use vista::train::loss::ActionNorm;
+    let dir = tempfile::tempdir().unwrap();
+    let p = dir.path().join("bad.toml");
+    std::fs::write(&p, "[loss]\naction_norm = \"l3\"\n").unwrap();
+    let err = format!("{:#}", TrainConfig::from_file(&p).unwrap_err());
+    assert!(
+        err.contains("action_norm") && err.contains("bad.toml"),
+        "{err}"
+    );
+    let p = dir.path().join("ok.toml");
+    std::fs::write(&p, "[loss]\naction_norm = \"l1\"\n").unwrap();
+    assert_eq!(
+        TrainConfig::from_file(&p).unwrap().loss.action_norm,
+        ActionNorm::L1
+    );
+    assert_eq!(TrainConfig::default().loss.action_norm, ActionNorm::L2);
+}
+
+#[test]
 fn a_goal_weight_needs_the_goal_head_and_is_rejected_by_name_when_bad() {
     let dir = tempfile::tempdir().unwrap();
     for (text, want) in [

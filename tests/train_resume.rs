@@ -494,6 +494,37 @@ fn a_turn_weighted_step_weighs_the_mask_and_splits_over_threads() {
     common::assert_same_step("2 threads, weighted", &run(2, 3.0, &batch), &weighted);
 }
 
+/// `loss.action_norm = "l1"`: the same model's training step reports another action loss (the
+/// absolute errors; by hand in `train::loss`), while evaluation reports the squared error,
+/// identical under either norm, so runs compare on one figure.
+#[test]
+fn an_l1_step_trains_on_absolute_errors_and_evaluation_stays_squared() {
+    use vista::train::loss::ActionNorm;
+    let _rng = crate::common::burn_rng();
+    let dir = tempfile::tempdir().unwrap();
+    let (device, batch, cfg) = one_step_setup(dir.path());
+    let mut l1 = cfg.clone();
+    l1.loss.action_norm = ActionNorm::L1;
+    let host = |t: Tensor<1>| t.to_data().try_into_vec_as::<f32>().unwrap()[0];
+    let (a2, a1) = (
+        host(fresh(&cfg, &device).micro_step(&batch, 0).unwrap().0.action),
+        host(fresh(&l1, &device).micro_step(&batch, 0).unwrap().0.action),
+    );
+    assert!(
+        a1 > 0.0 && a2 > 0.0 && (a1 - a2).abs() > 1e-3 * a2,
+        "L1 {a1}, L2 {a2}"
+    );
+    let model = Trainer::init_model(&cfg, &device);
+    let src = MemSource::new(6, &device);
+    let eval = |c: &TrainConfig| {
+        vista::train::trainer::evaluate(&model, c, "mem", src.batches(0, 0, 3), 0, 0)
+            .unwrap()
+            .action_loss
+            .unwrap()
+    };
+    assert_eq!(eval(&cfg), eval(&l1));
+}
+
 /// `loss.goal_weight`: the total gains β × the goal-bearing loss, only then does the goal head
 /// get a gradient, and split over threads the step is still the one-thread step.
 #[test]

@@ -6,6 +6,19 @@ use serde::{Deserialize, Serialize};
 
 use crate::model::vista::VistaOutput;
 
+/// How each waypoint value's error counts in L_action.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum ActionNorm {
+    /// The authors' squared error: the model learns the conditional mean of the waypoints.
+    #[default]
+    L2,
+    /// Absolute error: the conditional median. Where the images leave two ways on open (turn
+    /// through the door or go on), the mean is a weak turn between them that takes neither;
+    /// the median is the likelier way, at full size.
+    L1,
+}
+
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
 pub struct LossConfig {
@@ -24,6 +37,8 @@ pub struct LossConfig {
     /// step away (a nearer goal's bearing is odometry noise). Needs `model.goal_head`; 0 (the
     /// default) is the paper's loss.
     pub goal_weight: f64,
+    /// The error of L_action in training; evaluation metrics are always the squared error.
+    pub action_norm: ActionNorm,
 }
 
 impl Default for LossConfig {
@@ -33,6 +48,7 @@ impl Default for LossConfig {
             mu: 0.01,
             turn_weight: 0.0,
             goal_weight: 0.0,
+            action_norm: ActionNorm::L2,
         }
     }
 }
@@ -141,11 +157,16 @@ fn cosine<const D: usize>(a: Tensor<D>, b: Tensor<D>) -> Tensor<D> {
 /// L_action is the authors' form: per sample the mean over all ℓ × A values (x/φ, y/φ, cos,
 /// sin), not the paper's mean over waypoints of ‖Δw‖²; the position term weighs ¼ of the
 /// paper's and a heading term of equal weight is added (decision documented in
-/// `configs/README.md`, `[loss]`).
+/// `configs/README.md`, `[loss]`). [`LossConfig::action_norm`] picks squared or absolute
+/// errors.
 pub fn vista_loss(out: &VistaOutput, labels: &Labels, cfg: &LossConfig) -> LossOutput {
     let [b, l, a] = out.action.dims();
-    let sq = (out.action.clone() - labels.action.clone()).square();
-    let per_sample = sq.reshape([b, l * a]).mean_dim(1).reshape([b]);
+    let diff = out.action.clone() - labels.action.clone();
+    let err = match cfg.action_norm {
+        ActionNorm::L2 => diff.square(),
+        ActionNorm::L1 => diff.abs(),
+    };
+    let per_sample = err.reshape([b, l * a]).mean_dim(1).reshape([b]);
     let action = action_reduce(per_sample, &labels.mask);
     let shown = |per_row: Tensor<1>| match &labels.goal_shown {
         Some(w) => per_row * w.clone(),
@@ -239,6 +260,36 @@ mod tests {
         assert!((v(all.goal) - 1.0).abs() < 1e-5);
         assert!((v(half.goal) - 0.5).abs() < 1e-5);
         assert_eq!(v(half.action), v(all.action));
+    }
+
+    /// By hand, one labelled waypoint (2, −1, 0, 0) against a prediction of 0: squared errors
+    /// (4 + 1)/4 = 1.25, absolute errors (2 + 1)/4 = 0.75, each over (mask mean 1 + 0.01).
+    #[test]
+    fn the_action_norm_picks_squared_or_absolute_errors() {
+        use super::{vista_loss, ActionNorm, Labels, LossConfig};
+        use crate::model::vista::VistaOutput;
+        let device = Device::flex();
+        let out = VistaOutput {
+            distance: Tensor::<1>::from_floats([0.0], &device),
+            action: Tensor::<3>::zeros([1, 1, 4], &device),
+            goal: None,
+        };
+        let labels = Labels {
+            action: Tensor::<3>::from_floats([[[2.0, -1.0, 0.0, 0.0]]], &device),
+            distance: Tensor::<1>::from_floats([0.0], &device),
+            mask: Tensor::<1>::from_floats([1.0], &device),
+            goal_position: None,
+            goal_shown: None,
+        };
+        let action = |action_norm| {
+            let cfg = LossConfig {
+                action_norm,
+                ..LossConfig::default()
+            };
+            vista_loss(&out, &labels, &cfg).action.into_scalar::<f32>()
+        };
+        assert!((action(ActionNorm::L2) - 1.25 / 1.01).abs() < 1e-5);
+        assert!((action(ActionNorm::L1) - 0.75 / 1.01).abs() < 1e-5);
     }
 
     /// One sample of ℓ = 2 waypoints whose last heading is `psi`.

@@ -16,7 +16,7 @@ use serde::{Deserialize, Serialize};
 use super::checkpoint::{self, Checkpoint, TrainState, META_TRAIN_CONFIG};
 use super::config::{diff_fields, FieldDiff, TrainConfig, RESUME_FREE_FIELDS};
 use super::features::{FeatureStats, FrameFeatures};
-use super::loss::{vista_loss, Labels, LossOutput};
+use super::loss::{vista_loss, ActionNorm, Labels, LossConfig, LossOutput};
 use super::optim::{
     accumulate, clip_to_norm, clip_value, global_norm, grads_by_name, scale, AdamW, GradMap,
 };
@@ -862,6 +862,11 @@ pub fn evaluate(
     epoch: u64,
 ) -> anyhow::Result<EvalMetrics> {
     let model = model.valid();
+    // Squared errors whatever `loss.action_norm` trains with, so runs compare on one figure.
+    let eval_loss = LossConfig {
+        action_norm: ActionNorm::L2,
+        ..config.loss
+    };
     // [total, distance] per sample; [action, cos] summed over labelled samples only.
     let (mut total, mut distance, mut action, mut cos, mut goal) = (0.0, 0.0, 0.0, 0.0, 0.0);
     let (mut n, mut labelled) = (0usize, 0usize);
@@ -879,7 +884,7 @@ pub fn evaluate(
             goal_position: Some(plain(b.goal_position.clone())),
             goal_shown: None,
         };
-        let l = vista_loss(&out, &labels, &config.loss);
+        let l = vista_loss(&out, &labels, &eval_loss);
         let w = b.len() as f64;
         let m = mask_count(&b.action_mask) as f64;
         total += w * scalar(&l.total);
