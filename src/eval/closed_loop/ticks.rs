@@ -77,7 +77,8 @@ pub const MIN_SIDE_M: f32 = 0.3;
 
 /// How far the waypoints follow where each candidate node truly lies. The oracle, whose
 /// waypoints are the route ahead, scores a slope of about 0.14 and 96 % on the validation
-/// rooms (README "Where a junction is lost"); waypoints that ignore the goal score 0 and 50 %.
+/// rooms (checkpoints/sim/EXPERIMENTS.md, "Where a junction is lost"); waypoints that ignore
+/// the goal score 0 and 50 %.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize)]
 pub struct GoalFollowing {
     /// Candidates well to one side whose waypoint turns to that side, of all such candidates.
