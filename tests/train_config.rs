@@ -39,57 +39,52 @@ fn demo_config_is_small_and_generates_its_data() {
     assert!(c.model.d_model < 512 && c.model.image_size[0] < 192);
 }
 
+/// `text` written to a file and loaded as a config.
+fn parse(text: &str) -> TrainConfig {
+    let dir = tempfile::tempdir().unwrap();
+    let p = dir.path().join("ok.toml");
+    std::fs::write(&p, text).unwrap();
+    TrainConfig::from_file(&p).unwrap_or_else(|e| panic!("{text:?}: {e:#}"))
+}
+
+/// Loading `text` fails with an error that names `want` and the file.
+fn assert_refused(text: &str, want: &str) {
+    let dir = tempfile::tempdir().unwrap();
+    let p = dir.path().join("bad.toml");
+    std::fs::write(&p, text).unwrap();
+    let err = format!("{:#}", TrainConfig::from_file(&p).unwrap_err());
+    assert!(err.contains(want) && err.contains("bad.toml"), "{err}");
+}
+
 #[test]
 fn unknown_fields_are_rejected_by_name() {
-    let dir = tempfile::tempdir().unwrap();
     for (text, field) in [
         ("[train]\nbach_size = 3\n", "bach_size"),
         ("[model]\nd_modle = 3\n", "d_modle"),
         ("[optim.adamw]\nbeta = 0.9\n", "beta"),
         ("seeed = 1\n", "seeed"),
     ] {
-        let p = dir.path().join("bad.toml");
-        std::fs::write(&p, text).unwrap();
-        let err = format!("{:#}", TrainConfig::from_file(&p).unwrap_err());
-        assert!(err.contains(field) && err.contains("bad.toml"), "{err}");
+        assert_refused(text, field);
     }
 }
 
 #[test]
 fn a_negative_or_nan_turn_weight_is_rejected_by_name() {
-    let dir = tempfile::tempdir().unwrap();
     for text in [
         "[loss]\nturn_weight = -1.0\n",
         "[loss]\nturn_weight = nan\n",
     ] {
-        let p = dir.path().join("bad.toml");
-        std::fs::write(&p, text).unwrap();
-        let err = format!("{:#}", TrainConfig::from_file(&p).unwrap_err());
-        assert!(
-            err.contains("loss.turn_weight") && err.contains("bad.toml"),
-            "{err}"
-        );
+        assert_refused(text, "loss.turn_weight");
     }
-    let p = dir.path().join("ok.toml");
-    std::fs::write(&p, "[loss]\nturn_weight = 3.0\n").unwrap();
-    assert_eq!(TrainConfig::from_file(&p).unwrap().loss.turn_weight, 3.0);
+    assert_eq!(parse("[loss]\nturn_weight = 3.0\n").loss.turn_weight, 3.0);
 }
 
 #[test]
 fn the_action_norm_is_l2_or_l1_and_anything_else_is_rejected_by_name() {
     use vista::train::loss::ActionNorm;
-    let dir = tempfile::tempdir().unwrap();
-    let p = dir.path().join("bad.toml");
-    std::fs::write(&p, "[loss]\naction_norm = \"l3\"\n").unwrap();
-    let err = format!("{:#}", TrainConfig::from_file(&p).unwrap_err());
-    assert!(
-        err.contains("action_norm") && err.contains("bad.toml"),
-        "{err}"
-    );
-    let p = dir.path().join("ok.toml");
-    std::fs::write(&p, "[loss]\naction_norm = \"l1\"\n").unwrap();
+    assert_refused("[loss]\naction_norm = \"l3\"\n", "action_norm");
     assert_eq!(
-        TrainConfig::from_file(&p).unwrap().loss.action_norm,
+        parse("[loss]\naction_norm = \"l1\"\n").loss.action_norm,
         ActionNorm::L1
     );
     assert_eq!(TrainConfig::default().loss.action_norm, ActionNorm::L2);
@@ -97,7 +92,6 @@ fn the_action_norm_is_l2_or_l1_and_anything_else_is_rejected_by_name() {
 
 #[test]
 fn a_goal_weight_needs_the_goal_head_and_is_rejected_by_name_when_bad() {
-    let dir = tempfile::tempdir().unwrap();
     for (text, want) in [
         (
             "[model]\ngoal_head = true\n[loss]\ngoal_weight = -1.0\n",
@@ -109,37 +103,25 @@ fn a_goal_weight_needs_the_goal_head_and_is_rejected_by_name_when_bad() {
         ),
         ("[loss]\ngoal_weight = 1.0\n", "model.goal_head"),
     ] {
-        let p = dir.path().join("bad.toml");
-        std::fs::write(&p, text).unwrap();
-        let err = format!("{:#}", TrainConfig::from_file(&p).unwrap_err());
-        assert!(err.contains(want) && err.contains("bad.toml"), "{err}");
+        assert_refused(text, want);
     }
-    let p = dir.path().join("ok.toml");
-    std::fs::write(&p, "[model]\ngoal_head = true\n[loss]\ngoal_weight = 2.0\n").unwrap();
-    let c = TrainConfig::from_file(&p).unwrap();
+    let c = parse("[model]\ngoal_head = true\n[loss]\ngoal_weight = 2.0\n");
     assert!(c.model.goal_head && c.loss.goal_weight == 2.0);
 }
 
 #[test]
 fn a_synthetic_field_of_view_outside_5_to_170_degrees_is_rejected_by_name() {
-    let dir = tempfile::tempdir().unwrap();
     for text in [
         "[data]\nsynth_hfov_deg = 180.0\n",
         "[data]\nsynth_hfov_deg = 1.0\n",
         "[data]\nsynth_hfov_deg = nan\n",
     ] {
-        let p = dir.path().join("bad.toml");
-        std::fs::write(&p, text).unwrap();
-        let err = format!("{:#}", TrainConfig::from_file(&p).unwrap_err());
-        assert!(
-            err.contains("data.synth_hfov_deg") && err.contains("bad.toml"),
-            "{err}"
-        );
+        assert_refused(text, "data.synth_hfov_deg");
     }
-    let p = dir.path().join("ok.toml");
-    std::fs::write(&p, "[data]\nsynth_hfov_deg = 120.0\n").unwrap();
     assert_eq!(
-        TrainConfig::from_file(&p).unwrap().data.synth_hfov_deg,
+        parse("[data]\nsynth_hfov_deg = 120.0\n")
+            .data
+            .synth_hfov_deg,
         Some(120.0)
     );
 }
