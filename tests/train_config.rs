@@ -82,7 +82,9 @@ fn a_negative_or_nan_turn_weight_is_rejected_by_name() {
 #[test]
 fn the_action_norm_is_l2_or_l1_and_anything_else_is_rejected_by_name() {
     use vista::train::loss::ActionNorm;
-    assert_refused("[loss]\naction_norm = \"l3\"\n", "action_norm");
+    // The toml error quotes the line, so the key is named; the message must also name the
+    // values it takes.
+    assert_refused("[loss]\naction_norm = \"l3\"\n", "`l2` or `l1`");
     assert_eq!(
         parse("[loss]\naction_norm = \"l1\"\n").loss.action_norm,
         ActionNorm::L1

@@ -517,12 +517,11 @@ fn an_l1_step_trains_on_absolute_errors_and_evaluation_stays_squared() {
     let model = Trainer::init_model(&cfg, &device);
     let src = MemSource::new(6, &device);
     let eval = |c: &TrainConfig| {
-        vista::train::trainer::evaluate(&model, c, "mem", src.batches(0, 0, 3), 0, 0)
-            .unwrap()
-            .action_loss
-            .unwrap()
+        vista::train::trainer::evaluate(&model, c, "mem", src.batches(0, 0, 3), 0, 0).unwrap()
     };
-    assert_eq!(eval(&cfg), eval(&l1));
+    let (e2, e1) = (eval(&cfg), eval(&l1));
+    assert!(e2.action_loss.is_some_and(|a| a > 0.0), "{e2:?}");
+    assert_eq!(e2, e1);
 }
 
 /// `loss.goal_weight`: the total gains β × the goal-bearing loss, only then does the goal head

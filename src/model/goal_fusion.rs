@@ -2,8 +2,8 @@
 //! differs from the current one, added to both readout tokens.
 //!
 //! Why: with frozen stand-in features the sim VISTA's waypoints never followed the goal image
-//! (README "Closed-loop benchmark": with the oracle's distances its own waypoints collide in
-//! every rooms trial). Comparing two token grids through attention needs the decoder to learn
+//! (checkpoints/sim/EXPERIMENTS.md, "Which half fails": with the oracle's distances its own
+//! waypoints collide in every rooms trial). Comparing two token grids through attention needs the decoder to learn
 //! which cell of one view matches which cell of the other, and two layers did not in the
 //! budget. A turn of the camera shifts the view sideways, so here each frame is first read out
 //! as a learned 1-D scan of [`COLUMNS`] image columns (one linear map of all its tokens: the

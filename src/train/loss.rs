@@ -13,9 +13,11 @@ pub enum ActionNorm {
     /// The authors' squared error: the model learns the conditional mean of the waypoints.
     #[default]
     L2,
-    /// Absolute error: the conditional median. Where the images leave two ways on open (turn
+    /// Absolute error: the conditional median. Where the images leave two ways open (turn
     /// through the door or go on), the mean is a weak turn between them that takes neither;
-    /// the median is the likelier way, at full size.
+    /// the median is the likelier way, at full size. Tried on the closed-loop benchmark and not
+    /// adopted: the turns were no stronger, and on the unit (cos, sin) it has a local minimum
+    /// at the reversed heading (`configs/README.md`).
     L1,
 }
 
@@ -157,8 +159,8 @@ fn cosine<const D: usize>(a: Tensor<D>, b: Tensor<D>) -> Tensor<D> {
 /// L_action is the authors' form: per sample the mean over all ℓ × A values (x/φ, y/φ, cos,
 /// sin), not the paper's mean over waypoints of ‖Δw‖²; the position term weighs ¼ of the
 /// paper's and a heading term of equal weight is added (decision documented in
-/// `configs/README.md`, `[loss]`). [`LossConfig::action_norm`] picks squared or absolute
-/// errors.
+/// `configs/README.md`, `[loss]`); that comparison holds for squared errors, the default
+/// [`LossConfig::action_norm`].
 pub fn vista_loss(out: &VistaOutput, labels: &Labels, cfg: &LossConfig) -> LossOutput {
     let [b, l, a] = out.action.dims();
     let diff = out.action.clone() - labels.action.clone();

@@ -345,7 +345,7 @@ fn sim_specs(rooms_worlds: usize) -> (Vec<DatasetSpec>, Camera) {
     // Per route world: the recording, then two recovery drives of up to 30 s (8 Hz) or 60 s
     // (4 Hz) from up to 1 m and 0.9 rad off the route (shrunk near walls). Up to 0.35 m and
     // 0.6 rad, VISTA took 33 and 19 of 60 sharp turns for two training seeds; with these,
-    // 41 and 38 (README, "Closed-loop benchmark").
+    // 41 and 38 (checkpoints/sim/EXPERIMENTS.md, "Adopted (2026-12-17, fourth session)").
     let recovering = |s: DatasetSpec, frames: usize| DatasetSpec {
         trajectories: 3 * s.trajectories,
         recovery: Some(Recovery {
