@@ -3,14 +3,14 @@
 //!
 //! Why: with frozen stand-in features the sim VISTA's waypoints never followed the goal image
 //! (checkpoints/sim/EXPERIMENTS.md, "Which half fails": with the oracle's distances its own
-//! waypoints collide in every rooms trial). Comparing two token grids through attention needs the decoder to learn
-//! which cell of one view matches which cell of the other, and two layers did not in the
-//! budget. A turn of the camera shifts the view sideways, so here each frame is first read out
-//! as a learned 1-D scan of [`COLUMNS`] image columns (one linear map of all its tokens: the
+//! waypoints collide in every rooms trial). Comparing two token grids through attention needs the
+//! decoder to learn which cell of one view matches which cell of the other, and two layers did not
+//! in the budget. A turn of the camera shifts the view sideways, so here each frame is first read
+//! out as a learned 1-D scan of [`COLUMNS`] image columns (one linear map of all its tokens: the
 //! encoder was pretrained to make each column's depth a linear read-out), and the two scans are
-//! correlated at every sideways shift up to `max_shift` columns, channel by channel, as a
-//! cost volume in learned visual odometry does. The products make "the goal lies this many
-//! columns to the left" a feature of its own instead of something the decoder must discover.
+//! correlated at every sideways shift up to `max_shift` columns, channel by channel, as a cost
+//! volume in learned visual odometry does. The products make "the goal lies this many columns to
+//! the left" a feature of its own instead of something the decoder must discover.
 
 use burn::module::Module;
 use burn::nn::{Linear, LinearConfig};

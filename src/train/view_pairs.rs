@@ -1,15 +1,15 @@
 //! The view-pair pretext of encoder pretraining (`pair_weight > 0`): from two views of one
 //! world, regress where the second camera stands and looks relative to the first.
 //!
-//! Why: in closed loop the sim VISTA's waypoints follow the goal image 2.5–7× more weakly than
-//! the oracle's (checkpoints/sim/EXPERIMENTS.md, "Where a junction is lost"), and no change to
-//! its data, losses or decoder moved that. Behaviour cloning only asks for the goal comparison
-//! at the few frames where the goal decides the way; every view pair here asks for it. The second view is drawn
-//! as a map node is met in deployment: mostly a later pose of the recorded route (turns
-//! included), seen from a pose that drifted off it, within line of sight. The head is the
-//! VISTA's own projector and goal fusion (its scan correlation at sideways shifts), with one
-//! linear read-out, so the features learn to be matched the way the VISTA compares its goal,
-//! and the VISTA can start from the trained comparison (`init_goal_fusion`).
+//! Why: in closed loop the sim VISTA's waypoints follow the goal image 2.5–7× more weakly than the
+//! oracle's (checkpoints/sim/EXPERIMENTS.md, "Where a junction is lost"), and no change to its
+//! data, losses or decoder moved that. Behaviour cloning only asks for the goal comparison at the
+//! few frames where the goal decides the way; every view pair here asks for it. The second view is
+//! drawn as a map node is met in deployment: mostly a later pose of the recorded route (turns
+//! included), seen from a pose that drifted off it, within line of sight. The head is the VISTA's
+//! own projector and goal fusion (its scan correlation at sideways shifts), with one linear
+//! read-out, so the features learn to be matched the way the VISTA compares its goal, and the VISTA
+//! can start from the trained comparison (`init_goal_fusion`).
 
 use burn::module::Module;
 use burn::nn::{Linear, LinearConfig};
