@@ -29,6 +29,22 @@ pub enum HistoryInput {
     StepLength,
 }
 
+/// Where the waypoints are read from.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum ActionReadout {
+    /// The paper's: the decoder's action readout token.
+    #[default]
+    Decoder,
+    /// Only the goal comparison ([`VistaConfig::goal_fusion`]'s vector) and, with history, the
+    /// mean history token, concatenated: the waypoints cannot see the current view except
+    /// through its comparison with the goal. Why: on route drives the current view alone
+    /// predicts the way, and the sim VISTAs' waypoints followed the goal ever less the longer
+    /// they trained; a comparison of two views is the same function in every world. Not in
+    /// the paper.
+    GoalFusion,
+}
+
 /// Every size of the model. Defaults are the paper's "Model configuration" table.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
@@ -91,6 +107,8 @@ pub struct VistaConfig {
     /// waypoints reacted to the goal's bearing 3–7× more weakly than the route. 0 (the
     /// default): no mask token.
     pub goal_mask_prob: f64,
+    /// What the action head reads (see [`ActionReadout`]); the decoder by default.
+    pub action_readout: ActionReadout,
 }
 
 impl Default for VistaConfig {
@@ -120,6 +138,7 @@ impl Default for VistaConfig {
             goal_fusion: false,
             goal_fusion_max_shift: 5,
             goal_mask_prob: 0.0,
+            action_readout: ActionReadout::Decoder,
         }
     }
 }
@@ -155,6 +174,14 @@ impl VistaConfig {
         }
     }
 
+    /// The action head's input width: d, or with [`ActionReadout::GoalFusion`] d per part.
+    pub fn action_head_inputs(&self) -> usize {
+        match self.action_readout {
+            ActionReadout::Decoder => self.d_model,
+            ActionReadout::GoalFusion => self.d_model * (1 + self.use_action_history as usize),
+        }
+    }
+
     /// Image tokens per frame after the projector.
     pub fn token_grid(&self) -> (usize, usize) {
         let p = self.encoder.patch_size;
@@ -185,6 +212,9 @@ impl VistaConfig {
                 "goal_mask_prob {} must be in [0, 1): some samples must show their goal",
                 self.goal_mask_prob
             ));
+        }
+        if self.action_readout == ActionReadout::GoalFusion && !self.goal_fusion {
+            return Err("action_readout = \"goal_fusion\" needs goal_fusion = true".into());
         }
         if self.goal_fusion_max_shift >= goal_fusion::COLUMNS {
             return Err(format!(
@@ -309,6 +339,17 @@ impl VistaConfig {
                 }
             }
         }
+        if let Some(n) = dim("action_head.fc1.weight", 1) {
+            if n != self.action_head_inputs() {
+                out.push(format!(
+                    "action_readout {:?} (with use_action_history {}): action head inputs: \
+                     config {}, tensors {n}",
+                    self.action_readout,
+                    self.use_action_history,
+                    self.action_head_inputs()
+                ));
+            }
+        }
         if self.use_action_history {
             if let Some(h) = dim("action_history.fc1.weight", 0) {
                 if h != self.action_hidden {
@@ -325,10 +366,11 @@ impl VistaConfig {
     pub fn init(&self, device: &Device) -> Vista {
         self.validate().expect("valid VistaConfig");
         let d = self.d_model;
-        let head = |out: usize| Head {
-            fc1: LinearConfig::new(d, self.head_hidden).init(device),
+        let head_of = |inputs: usize, out: usize| Head {
+            fc1: LinearConfig::new(inputs, self.head_hidden).init(device),
             fc2: LinearConfig::new(self.head_hidden, out).init(device),
         };
+        let head = |out: usize| head_of(d, out);
         Vista {
             encoder: self.encoder.init(device),
             projector: Projector::new(self.encoder.hidden_size, d, device),
@@ -347,7 +389,7 @@ impl VistaConfig {
             .init(device),
             readout: EmbeddingConfig::new(2, d).init(device),
             distance_head: head(1),
-            action_head: head(self.horizon * self.action_dim()),
+            action_head: head_of(self.action_head_inputs(), self.horizon * self.action_dim()),
             goal_head: self.goal_head.then(|| head(2)),
             goal_difference: self.goal_difference.then(|| {
                 EmbeddingConfig::new(1, d)
@@ -364,6 +406,7 @@ impl VistaConfig {
             action_dim: self.action_dim(),
             step_length_history: self.history_input == HistoryInput::StepLength,
             context_images: self.context_images,
+            action_from_fusion: self.action_readout == ActionReadout::GoalFusion,
         }
     }
 }
@@ -418,6 +461,8 @@ pub struct Vista {
     step_length_history: bool,
     /// [`VistaConfig::context_images`].
     context_images: bool,
+    /// [`VistaConfig::action_readout`] is [`ActionReadout::GoalFusion`].
+    action_from_fusion: bool,
 }
 
 /// Encoded frames: `[N, T, d]` tokens on a `grid`, the unit the navigation cache stores.
@@ -666,6 +711,12 @@ impl Vista {
         let mut seq = vec![img];
         let image_frames = f + difference.is_some() as usize;
         seq.extend(difference);
+        // [`ActionReadout::GoalFusion`]'s input: the comparison, then the mean history token.
+        let mut action_input = self.action_from_fusion.then(|| {
+            vec![fusion
+                .clone()
+                .expect("validated: action_readout goal_fusion needs goal_fusion")]
+        });
         if let (Some(mlp), Some(hist)) = (&self.action_history, history) {
             let [_, nh, _] = hist.dims();
             assert_eq!(
@@ -679,8 +730,11 @@ impl Vista {
             } else {
                 hist
             };
-            let tok = mlp.forward(hist) + temporal.slice([0..nh, 0..d]).unsqueeze::<3>();
-            seq.push(tok);
+            let tok = mlp.forward(hist);
+            if let Some(parts) = action_input.as_mut() {
+                parts.push(tok.clone().mean_dim(1).reshape([b, d]));
+            }
+            seq.push(tok + temporal.slice([0..nh, 0..d]).unsqueeze::<3>());
         }
         let readout = self.readout.weight.val().unsqueeze::<3>().expand([b, 2, d]);
         seq.push(match fusion {
@@ -696,7 +750,16 @@ impl Vista {
         let goal = self.goal_head.as_ref().map(|h| h.forward(act_tok.clone()));
         let raw = self
             .action_head
-            .forward(act_tok)
+            .forward(match action_input {
+                Some(mut parts) => {
+                    // Called without history, a history model reads "no history" as zeros.
+                    if self.action_history.is_some() && parts.len() == 1 {
+                        parts.push(Tensor::zeros([b, d], &device));
+                    }
+                    Tensor::cat(parts, 1)
+                }
+                None => act_tok,
+            })
             .reshape([b, self.horizon, self.action_dim]);
         VistaOutput {
             distance,
@@ -1176,6 +1239,98 @@ mod tests {
             );
             assert_ne!(a, rows_for_goal(&model, 0.8), "the goal moves the output");
         }
+    }
+
+    /// With the goal-fusion readout the waypoints read the comparison and the history, not the
+    /// decoder: earlier frames move the distance but not one waypoint value, the history and the
+    /// current frame do move them; the head's width is checked against the tensors.
+    #[test]
+    fn the_goal_fusion_readout_sees_only_the_comparison_and_the_history() {
+        use burn::tensor::TensorData;
+        let device = Device::flex();
+        let cfg = VistaConfig {
+            dropout: 0.0,
+            goal_fusion: true,
+            action_readout: ActionReadout::GoalFusion,
+            ..VistaConfig::tiny(32)
+        };
+        let model = cfg.init(&device);
+        let t = weights::collect(&model);
+        // [hidden, in]: the comparison (32) and the mean history token (32).
+        assert_eq!(t["action_head.fc1.weight"].shape, [16, 64]);
+        assert_eq!(cfg.disagreements(&t), Vec::<String>::new());
+        let decoder = VistaConfig {
+            action_readout: ActionReadout::Decoder,
+            ..cfg.clone()
+        };
+        assert_eq!(
+            decoder.disagreements(&t),
+            [
+                "action_readout Decoder (with use_action_history true): action head inputs: \
+              config 32, tensors 64"
+            ]
+        );
+        let no_ah = VistaConfig {
+            use_action_history: false,
+            ..cfg.clone()
+        };
+        assert_eq!(no_ah.action_head_inputs(), 32);
+        let ramp = |seed: usize| {
+            Tensor::<5>::from_data(
+                TensorData::new(
+                    (0..5 * 3 * 32 * 32)
+                        .map(|i| (((i * 31 + seed * 7) % 101) as f32 / 50.0) - 1.0)
+                        .collect(),
+                    [1, 5, 3, 32, 32],
+                ),
+                &device,
+            )
+        };
+        let frames = |past: usize, now: usize| {
+            Tensor::cat(
+                vec![
+                    ramp(past).slice([0..1, 0..4, 0..3, 0..32, 0..32]),
+                    ramp(now).slice([0..1, 4..5, 0..3, 0..32, 0..32]),
+                ],
+                1,
+            )
+        };
+        let goal = ramp(3)
+            .slice([0..1, 0..1, 0..3, 0..32, 0..32])
+            .reshape([1, 3, 32, 32]);
+        let history = |step: f32| Tensor::<3>::from_floats([[[step, 0.0, 1.0, 0.0]; 4]], &device);
+        let out = |obs: Tensor<5>, step: f32| {
+            model
+                .forward(obs, goal.clone(), Some(history(step)), 1.0)
+                .to_rows()
+                .unwrap()
+                .remove(0)
+        };
+        let (d0, a0) = out(frames(0, 0), 1.0);
+        let (d1, a1) = out(frames(1, 0), 1.0);
+        assert_ne!(
+            d0, d1,
+            "earlier frames reach the distance through the decoder"
+        );
+        assert_eq!(a0, a1, "but not the waypoints");
+        assert_ne!(
+            a0,
+            out(frames(0, 2), 1.0).1,
+            "the current frame reaches them"
+        );
+        assert_ne!(a0, out(frames(0, 0), 3.0).1, "so does the history");
+        let err = VistaConfig {
+            goal_fusion: false,
+            ..cfg
+        }
+        .validate()
+        .unwrap_err();
+        assert!(err.contains("needs goal_fusion"), "{err}");
+        let old: VistaConfig = serde_json::from_str("{}").unwrap();
+        assert_eq!(old.action_readout, ActionReadout::Decoder);
+        let read: VistaConfig =
+            serde_json::from_str(r#"{"action_readout": "goal_fusion"}"#).unwrap();
+        assert_eq!(read.action_readout, ActionReadout::GoalFusion);
     }
 
     /// The authors start the temporal embedding at zero (Burn's Embedding draws N(0, 1)).
