@@ -288,3 +288,53 @@ fn a_frozen_goal_fusion_stays_as_it_started() {
     let e = cfg.validate().unwrap_err();
     assert!(e.contains("optim.freeze_goal_fusion"), "{e}");
 }
+
+/// With the pixel scan the store keeps each frame's profile beside its tokens: the cached step
+/// is the encoding step, also when the loader skipped the stored frames' images (zeros), whose
+/// profiles would otherwise be lost.
+#[test]
+fn the_pixel_scan_is_stored_with_the_frames() {
+    let _rng = crate::common::burn_rng();
+    let dir = tempfile::tempdir().unwrap();
+    run(&SynthArgs::new(dir.path(), Preset::Tiny)).unwrap();
+    let originals = batches(&loader(dir.path()));
+    let device = Device::flex();
+    let cfg = |bytes| {
+        let mut c = config(bytes);
+        c.model.pixel_scan = true;
+        c.validate().unwrap();
+        c
+    };
+    let model = Trainer::init_model(&cfg(0), &device);
+    assert!(model.pixel_fusion.is_some());
+    let plain = Trainer::new(cfg(0), model.clone(), device.clone());
+    let cached = Trainer::new(cfg(64 << 20), model, device);
+    for b in &originals {
+        let want = plain.micro_step(b, 0).unwrap();
+        assert_same_step("cached", &cached.micro_step(b, 0).unwrap(), &want);
+        assert!(
+            want.1.keys().any(|k| k.starts_with("pixel_fusion.")),
+            "the pixel fusion trains"
+        );
+    }
+    // 4 patch tokens of the tiny encoder's width, then the profile's 192 values in its tokens.
+    let (s, bytes) = cached.feature_stats().unwrap();
+    let c = cached.config.model.encoder.hidden_size;
+    assert_eq!(
+        bytes,
+        s.encoded as usize * (4 + 192usize.div_ceil(c)) * c * 4
+    );
+    let skipping = loader(dir.path());
+    skipping
+        .skip_known_frames(cached.known_frames().unwrap())
+        .unwrap();
+    for (b, original) in batches(&skipping).iter().zip(&originals) {
+        let (a, _) = cached.micro_step(b, 0).unwrap();
+        let (e, _) = plain.micro_step(original, 0).unwrap();
+        let (a, e) = (
+            values(&a.total.reshape([1]))[0],
+            values(&e.total.reshape([1]))[0],
+        );
+        assert!((a - e).abs() <= 1e-5 * e.abs().max(1.0), "loss {a} vs {e}");
+    }
+}

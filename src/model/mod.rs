@@ -10,6 +10,7 @@ pub mod fused_linear;
 pub mod goal_fusion;
 pub mod inference;
 pub mod int8;
+pub mod pixel_scan;
 pub mod pretrained;
 pub mod projector;
 pub mod vista;

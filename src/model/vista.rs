@@ -12,6 +12,7 @@ use super::action_history::ActionHistory;
 use super::decoder::{Decoder, DecoderConfig, Int8Decoder};
 use super::dinov3::{Dinov3, Dinov3Config};
 use super::goal_fusion::{self, GoalFusion};
+use super::pixel_scan::{self, PixelFusion};
 use super::projector::Projector;
 
 /// The input of each action-history token.
@@ -109,6 +110,13 @@ pub struct VistaConfig {
     pub goal_mask_prob: f64,
     /// What the action head reads (see [`ActionReadout`]); the decoder by default.
     pub action_readout: ActionReadout,
+    /// true: every frame also carries its raw colour profile across the columns (extra
+    /// tokens that the decoder never sees), and the current frame's is compared with the
+    /// goal's at each sideways shift and zoom ([`pixel_scan`]); an MLP of those comparisons
+    /// is added to the goal comparison (to both readout tokens, and to what
+    /// [`ActionReadout::GoalFusion`] reads). The learned comparison told the bearing too
+    /// coarsely for the waypoints to turn. Not in the paper.
+    pub pixel_scan: bool,
 }
 
 impl Default for VistaConfig {
@@ -139,6 +147,7 @@ impl Default for VistaConfig {
             goal_fusion_max_shift: 5,
             goal_mask_prob: 0.0,
             action_readout: ActionReadout::Decoder,
+            pixel_scan: false,
         }
     }
 }
@@ -213,8 +222,22 @@ impl VistaConfig {
                 self.goal_mask_prob
             ));
         }
-        if self.action_readout == ActionReadout::GoalFusion && !self.goal_fusion {
-            return Err("action_readout = \"goal_fusion\" needs goal_fusion = true".into());
+        if self.action_readout == ActionReadout::GoalFusion && !self.goal_fusion && !self.pixel_scan
+        {
+            return Err(
+                "action_readout = \"goal_fusion\" needs goal_fusion or pixel_scan = true".into(),
+            );
+        }
+        if self.pixel_scan
+            && (!self.image_size[1].is_multiple_of(pixel_scan::COLUMNS)
+                || !self.image_size[0].is_multiple_of(2))
+        {
+            return Err(format!(
+                "pixel_scan needs an image width that is a multiple of {} and an even height, \
+                 got {:?}",
+                pixel_scan::COLUMNS,
+                self.image_size
+            ));
         }
         if self.goal_fusion_max_shift >= goal_fusion::COLUMNS {
             return Err(format!(
@@ -246,7 +269,7 @@ impl VistaConfig {
         };
         let e = &self.encoder;
         let d = self.d_model;
-        let checks: [(&str, usize, Option<usize>); 16] = [
+        let checks: [(&str, usize, Option<usize>); 17] = [
             (
                 "encoder.hidden_size",
                 e.hidden_size,
@@ -313,6 +336,11 @@ impl VistaConfig {
                 "goal_fusion",
                 self.goal_fusion as usize,
                 Some(tensors.contains_key("goal_fusion.scan.weight") as usize),
+            ),
+            (
+                "pixel_scan",
+                self.pixel_scan as usize,
+                Some(tensors.contains_key("pixel_fusion.fc1.weight") as usize),
             ),
             (
                 "goal_mask_prob > 0",
@@ -401,6 +429,7 @@ impl VistaConfig {
                 GoalFusion::new(h * w, d, self.goal_fusion_max_shift, device)
             }),
             goal_mask: (self.goal_mask_prob > 0.0).then(|| EmbeddingConfig::new(1, d).init(device)),
+            pixel_fusion: self.pixel_scan.then(|| PixelFusion::new(d, device)),
             context: self.context,
             horizon: self.horizon,
             action_dim: self.action_dim(),
@@ -454,6 +483,8 @@ pub struct Vista {
     pub goal_fusion: Option<GoalFusion>,
     /// [`VistaConfig::goal_mask_prob`]: the mask token `[1, d]` shown in place of a goal.
     pub goal_mask: Option<Embedding>,
+    /// [`VistaConfig::pixel_scan`].
+    pub pixel_fusion: Option<PixelFusion>,
     context: usize,
     horizon: usize,
     action_dim: usize,
@@ -532,6 +563,7 @@ impl Vista {
         frozen: Option<usize>,
     ) -> FrameTokens {
         let depth = self.encoder.layer.len();
+        let pixels = self.pixel_fusion.is_some().then(|| images.clone());
         let (patches, enc_grid) = match frozen.filter(|_| images.is_autodiff()) {
             None => {
                 let enc = self.encoder.forward_with(images, coord_scale, None);
@@ -555,7 +587,26 @@ impl Vista {
                 (enc.patch_tokens(), enc.grid)
             }
         };
-        self.project(patches, enc_grid)
+        let frames = self.project(patches, enc_grid);
+        match pixels {
+            Some(images) => self.with_pixel_scan(frames, images),
+            None => frames,
+        }
+    }
+
+    /// With [`VistaConfig::pixel_scan`], `frames` `[N, T, d]` of `images` `[N, 3, H, W]` get
+    /// each image's profile appended as [`pixel_scan::tokens_for`] tokens; else unchanged.
+    /// Every path that makes frame tokens from pixels calls this, so the caches hold them.
+    pub fn with_pixel_scan(&self, frames: FrameTokens, images: Tensor<4>) -> FrameTokens {
+        if self.pixel_fusion.is_none() {
+            return frames;
+        }
+        let [_, _, d] = frames.tokens.dims();
+        let profile = pixel_scan::profile_tokens(images, d);
+        FrameTokens {
+            tokens: Tensor::cat(vec![frames.tokens, profile], 1),
+            grid: frames.grid,
+        }
     }
 
     /// Each sample's k observations and goal (`[B, k, 3, H, W]`, `[B, 3, H, W]`) encoded as
@@ -584,8 +635,8 @@ impl Vista {
         let ranges = row_shards(n, shards);
         if ranges.len() == 1 {
             // One image (the navigation step's new frame): split each layer instead.
-            let enc = self.encoder.forward_sharded(images, shards);
-            return self.project(enc.patch_tokens(), enc.grid);
+            let enc = self.encoder.forward_sharded(images.clone(), shards);
+            return self.with_pixel_scan(self.project(enc.patch_tokens(), enc.grid), images);
         }
         let parts: Vec<FrameTokens> = ranges
             .into_par_iter()
@@ -675,6 +726,24 @@ impl Vista {
     ) -> VistaOutput {
         let [b, f, t, d] = frames.dims();
         let device = frames.device();
+        // The pixel scan's tokens (last in each frame) leave the image tokens here, and only
+        // the current frame's and the goal's are read.
+        let (frames, t, pixel) = match &self.pixel_fusion {
+            None => (frames, t, None),
+            Some(pf) => {
+                let p = pixel_scan::tokens_for(d);
+                let profile = |i: usize| {
+                    pixel_scan::profile_of(
+                        frames
+                            .clone()
+                            .slice([0..b, i..i + 1, t - p..t, 0..d])
+                            .reshape([b, p, d]),
+                    )
+                };
+                let z = pf.forward(profile(f - 2), profile(f - 1));
+                (frames.slice([0..b, 0..f, 0..t - p, 0..d]), t - p, Some(z))
+            }
+        };
         // [k + 1, d]. Without context images: the current observation and the goal, with
         // their own rows.
         let temporal = self.decoder.temporal_embedding.weight.val();
@@ -707,6 +776,10 @@ impl Vista {
             .as_ref()
             .zip(pair)
             .map(|(g, (current, goal))| g.forward(current, goal));
+        let fusion = match (fusion, pixel) {
+            (Some(z), Some(p)) => Some(z + p),
+            (z, p) => z.or(p),
+        };
         let img = (frames + img_temporal.reshape([1, f, 1, d])).reshape([b, f * t, d]);
         let mut seq = vec![img];
         let image_frames = f + difference.is_some() as usize;
@@ -715,7 +788,7 @@ impl Vista {
         let mut action_input = self.action_from_fusion.then(|| {
             vec![fusion
                 .clone()
-                .expect("validated: action_readout goal_fusion needs goal_fusion")]
+                .expect("validated: action_readout goal_fusion needs a goal comparison")]
         });
         if let (Some(mlp), Some(hist)) = (&self.action_history, history) {
             let [_, nh, _] = hist.dims();
@@ -1331,6 +1404,75 @@ mod tests {
         let read: VistaConfig =
             serde_json::from_str(r#"{"action_readout": "goal_fusion"}"#).unwrap();
         assert_eq!(read.action_readout, ActionReadout::GoalFusion);
+    }
+
+    /// The pixel scan rides as extra tokens of every encoded frame, is read back in the decoder,
+    /// and is recorded in the tensors. With it alone feeding the goal-fusion readout, a goal
+    /// made brighter (the same standardized profile) moves the distance but no waypoint, and a
+    /// goal turned sideways moves the waypoints.
+    #[test]
+    fn the_pixel_scan_travels_with_the_frames_and_alone_reaches_the_waypoints() {
+        use burn::tensor::TensorData;
+        let device = Device::flex();
+        let cfg = VistaConfig {
+            dropout: 0.0,
+            pixel_scan: true,
+            action_readout: ActionReadout::GoalFusion,
+            ..VistaConfig::tiny(32)
+        };
+        cfg.validate().unwrap();
+        let model = cfg.init(&device);
+        let t = weights::collect(&model);
+        assert_eq!(
+            t["pixel_fusion.fc1.weight"].shape,
+            [32, pixel_scan::FEATURES]
+        );
+        let plain = VistaConfig {
+            pixel_scan: false,
+            goal_fusion: true,
+            ..cfg.clone()
+        };
+        assert!(plain
+            .disagreements(&t)
+            .contains(&"pixel_scan: config 0, tensors 1".to_string()));
+        // 8 px patches allow a 48 px width, which 32 profile columns do not divide.
+        let mut narrow = VistaConfig {
+            image_size: [32, 48],
+            ..cfg.clone()
+        };
+        narrow.encoder.patch_size = 8;
+        assert!(narrow.validate().unwrap_err().contains("multiple of 32"));
+        let image = |seed: usize, shift: usize| {
+            let v: Vec<f32> = (0..3 * 32 * 32)
+                .map(|i| {
+                    let (ch, x) = (i / 1024, (i % 32 + shift) % 32);
+                    ((x * 13 + ch * 5 + seed * 3) % 17) as f32 / 8.0 - 1.0
+                })
+                .collect();
+            Tensor::<4>::from_data(TensorData::new(v, [1, 3, 32, 32]), &device)
+        };
+        let frames = model.encode_frames(image(0, 0), 1.0);
+        // One projected token of the 32 px frame, then 192 profile values in 6 tokens of 32.
+        assert_eq!(frames.tokens.dims(), [1, 1 + 6, 32]);
+        let obs = Tensor::cat((0..5).map(|i| image(i, 0)).collect(), 0).reshape([1, 5, 3, 32, 32]);
+        let history = Tensor::<3>::from_floats([[[1.0, 0.0, 1.0, 0.0]; 4]], &device);
+        let out = |goal: Tensor<4>| {
+            model
+                .forward(obs.clone(), goal, Some(history.clone()), 1.0)
+                .to_rows()
+                .unwrap()
+                .remove(0)
+        };
+        let goal = image(9, 0);
+        let (d0, a0) = out(goal.clone());
+        let (d1, a1) = out(goal * 1.5 + 0.25);
+        assert_ne!(d0, d1, "the decoder sees the brighter goal");
+        for (w0, w1) in a0.iter().zip(&a1) {
+            for (x, y) in w0.iter().zip(w1) {
+                assert!((x - y).abs() < 1e-4, "{a0:?} vs {a1:?}");
+            }
+        }
+        assert_ne!(a0, out(image(9, 3)).1, "a turned goal turns the waypoints");
     }
 
     /// The authors start the temporal embedding at zero (Burn's Embedding draws N(0, 1)).

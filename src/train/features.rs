@@ -19,6 +19,7 @@ use burn::module::Module;
 use burn::tensor::{Tensor, TensorData};
 
 use crate::data::loader::Batch;
+use crate::model::pixel_scan;
 use crate::model::vista::Vista;
 
 /// Frames answered from the store, and frames encoded.
@@ -90,8 +91,9 @@ impl FrameFeatures {
     /// observations, then its goal), on the batch's device and outside the autodiff graph,
     /// with the encoder grid: with `frozen` at the encoder's depth, its patch tokens; below
     /// it, every token entering layer `frozen` ([`crate::model::dinov3::Dinov3::hidden_before`]),
-    /// for the trained layers to continue from. Frames not yet stored are encoded in one call,
-    /// from the batch's own images. One store serves one `frozen`.
+    /// for the trained layers to continue from; with the model's pixel scan, each frame's
+    /// profile follows as [`pixel_scan::tokens_for`] more tokens. Frames not yet stored are
+    /// encoded in one call, from the batch's own images. One store serves one `frozen`.
     pub fn tokens(
         &self,
         model: &Vista,
@@ -149,11 +151,20 @@ impl FrameFeatures {
                 &inner_device,
             );
             let encoder = model.encoder.valid();
+            let profile = model.pixel_fusion.is_some().then(|| pixels.clone());
             let (tokens, grid) = if frozen >= encoder.layer.len() {
                 let enc = encoder.forward_with(pixels, 1.0, None);
                 (enc.patch_tokens(), enc.grid)
             } else {
                 encoder.hidden_before(pixels, 1.0, frozen)
+            };
+            // The loader skips the images of stored frames, so the pixel scan is stored too.
+            let tokens = match profile {
+                Some(images) => {
+                    let d = tokens.dims()[2];
+                    Tensor::cat(vec![tokens, pixel_scan::profile_tokens(images, d)], 1)
+                }
+                None => tokens,
             };
             let [m, t, d] = tokens.dims();
             let data = tokens

@@ -23,6 +23,7 @@ use super::optim::{
 use super::schedule::lr_at;
 use crate::data::loader::{Batch, Loader};
 use crate::model::dinov3::Dinov3;
+use crate::model::pixel_scan;
 use crate::model::pretrained::{load_weights, read_config, WeightSource};
 use crate::model::vista::Vista;
 use crate::model::weights;
@@ -551,7 +552,16 @@ impl Trainer {
                     frozen,
                     "the feature cache needs optim.freeze_encoder",
                 )?;
-                let (cached, enc_grid) = features.tokens(model, batch, f)?;
+                let (mut cached, enc_grid) = features.tokens(model, batch, f)?;
+                // With the pixel scan the stored frames end in their profiles' tokens.
+                let profile = model.pixel_fusion.is_some().then(|| {
+                    let [m, t, c] = cached.dims();
+                    let p = pixel_scan::tokens_for(c);
+                    let profile =
+                        pixel_scan::profile_of(cached.clone().slice([0..m, t - p..t, 0..c]));
+                    cached = cached.clone().slice([0..m, 0..t - p, 0..c]);
+                    profile
+                });
                 let patches = if f < model.encoder.layer.len() {
                     model
                         .encoder
@@ -560,9 +570,14 @@ impl Trainer {
                 } else {
                     cached
                 };
-                let frames = model.project(patches, enc_grid);
-                let [_, t, d] = frames.tokens.dims();
+                let mut frames = model.project(patches, enc_grid);
+                if let Some(profile) = profile {
+                    let d = frames.tokens.dims()[2];
+                    frames.tokens =
+                        Tensor::cat(vec![frames.tokens, pixel_scan::to_tokens(profile, d)], 1);
+                }
                 let k = batch.obs.dims()[1];
+                let [_, t, d] = frames.tokens.dims();
                 (frames.tokens.reshape([b, k + 1, t, d]), frames.grid)
             }
             None => model.encode_samples(batch.obs.clone(), batch.goal.clone(), scale, frozen),

@@ -129,5 +129,7 @@ pub fn tiny_vista_config(use_action_history: bool) -> vista::model::vista::Vista
         goal_fusion: false,
         goal_fusion_max_shift: 5,
         goal_mask_prob: 0.0,
+        action_readout: vista::model::vista::ActionReadout::Decoder,
+        pixel_scan: false,
     }
 }
