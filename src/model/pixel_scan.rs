@@ -247,7 +247,7 @@ mod tests {
                 .enumerate()
                 .max_by(|a, b| a.1.partial_cmp(b.1).unwrap())
                 .unwrap();
-            (ZOOMS[i / (2 * SHIFTS + 1)], i % (2 * SHIFTS + 1) as usize)
+            (ZOOMS[i / (2 * SHIFTS + 1)], i % (2 * SHIFTS + 1))
         };
         assert_eq!(best(current.clone()), (1.0, SHIFTS));
         let f = values(comparisons(current.clone(), shifted.clone()));
