@@ -69,6 +69,18 @@ fn values(t: &burn::tensor::Tensor<1>) -> Vec<f32> {
     t.to_data().try_into_vec_as::<f32>().unwrap()
 }
 
+/// The cached trainer's loss on a batch whose images were skipped equals the plain one's on
+/// the decoded batch.
+fn assert_same_loss(cached: &Trainer, b: &Batch, plain: &Trainer, original: &Batch) {
+    let (a, _) = cached.micro_step(b, 0).unwrap();
+    let (e, _) = plain.micro_step(original, 0).unwrap();
+    let (a, e) = (
+        values(&a.total.reshape([1]))[0],
+        values(&e.total.reshape([1]))[0],
+    );
+    assert!((a - e).abs() <= 1e-5 * e.abs().max(1.0), "loss {a} vs {e}");
+}
+
 #[test]
 fn cached_features_train_exactly_as_the_frozen_encoder_does() {
     let _rng = crate::common::burn_rng();
@@ -135,13 +147,7 @@ fn cached_features_train_exactly_as_the_frozen_encoder_does() {
         assert!(values(&b.obs.clone().flatten::<1>(0, 4))
             .iter()
             .all(|&v| v == 0.0));
-        let (a, _) = cached.micro_step(b, 0).unwrap();
-        let (e, _) = plain.micro_step(original, 0).unwrap();
-        let (a, e) = (
-            values(&a.total.reshape([1]))[0],
-            values(&e.total.reshape([1]))[0],
-        );
-        assert!((a - e).abs() <= 1e-5 * e.abs().max(1.0), "loss {a} vs {e}");
+        assert_same_loss(&cached, b, &plain, original);
     }
     assert_eq!(
         skipping.stats().cache.misses,
@@ -329,12 +335,6 @@ fn the_pixel_scan_is_stored_with_the_frames() {
         .skip_known_frames(cached.known_frames().unwrap())
         .unwrap();
     for (b, original) in batches(&skipping).iter().zip(&originals) {
-        let (a, _) = cached.micro_step(b, 0).unwrap();
-        let (e, _) = plain.micro_step(original, 0).unwrap();
-        let (a, e) = (
-            values(&a.total.reshape([1]))[0],
-            values(&e.total.reshape([1]))[0],
-        );
-        assert!((a - e).abs() <= 1e-5 * e.abs().max(1.0), "loss {a} vs {e}");
+        assert_same_loss(&cached, b, &plain, original);
     }
 }
