@@ -1314,6 +1314,26 @@ mod tests {
         }
     }
 
+    /// `base` with the goal-fusion readout and no dropout, validated, initialized, and its tensors.
+    fn goal_fusion_readout(
+        base: VistaConfig,
+        device: &Device,
+    ) -> (
+        VistaConfig,
+        Vista,
+        std::collections::BTreeMap<String, weights::HostTensor>,
+    ) {
+        let cfg = VistaConfig {
+            dropout: 0.0,
+            action_readout: ActionReadout::GoalFusion,
+            ..base
+        };
+        cfg.validate().unwrap();
+        let model = cfg.init(device);
+        let t = weights::collect(&model);
+        (cfg, model, t)
+    }
+
     /// With the goal-fusion readout the waypoints read the comparison and the history, not the
     /// decoder: earlier frames move the distance but not one waypoint value, the history and the
     /// current frame do move them; the head's width is checked against the tensors.
@@ -1321,14 +1341,13 @@ mod tests {
     fn the_goal_fusion_readout_sees_only_the_comparison_and_the_history() {
         use burn::tensor::TensorData;
         let device = Device::flex();
-        let cfg = VistaConfig {
-            dropout: 0.0,
-            goal_fusion: true,
-            action_readout: ActionReadout::GoalFusion,
-            ..VistaConfig::tiny(32)
-        };
-        let model = cfg.init(&device);
-        let t = weights::collect(&model);
+        let (cfg, model, t) = goal_fusion_readout(
+            VistaConfig {
+                goal_fusion: true,
+                ..VistaConfig::tiny(32)
+            },
+            &device,
+        );
         // [hidden, in]: the comparison (32) and the mean history token (32).
         assert_eq!(t["action_head.fc1.weight"].shape, [16, 64]);
         assert_eq!(cfg.disagreements(&t), Vec::<String>::new());
@@ -1414,15 +1433,13 @@ mod tests {
     fn the_pixel_scan_travels_with_the_frames_and_alone_reaches_the_waypoints() {
         use burn::tensor::TensorData;
         let device = Device::flex();
-        let cfg = VistaConfig {
-            dropout: 0.0,
-            pixel_scan: true,
-            action_readout: ActionReadout::GoalFusion,
-            ..VistaConfig::tiny(32)
-        };
-        cfg.validate().unwrap();
-        let model = cfg.init(&device);
-        let t = weights::collect(&model);
+        let (cfg, model, t) = goal_fusion_readout(
+            VistaConfig {
+                pixel_scan: true,
+                ..VistaConfig::tiny(32)
+            },
+            &device,
+        );
         assert_eq!(
             t["pixel_fusion.fc1.weight"].shape,
             [32, pixel_scan::FEATURES]
