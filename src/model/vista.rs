@@ -1318,11 +1318,7 @@ mod tests {
     fn goal_fusion_readout(
         base: VistaConfig,
         device: &Device,
-    ) -> (
-        VistaConfig,
-        Vista,
-        std::collections::BTreeMap<String, weights::HostTensor>,
-    ) {
+    ) -> (VistaConfig, Vista, weights::TensorMap) {
         let cfg = VistaConfig {
             dropout: 0.0,
             action_readout: ActionReadout::GoalFusion,
