@@ -37,7 +37,20 @@ pub struct DriveParams {
     /// Recording rate (Hz) and recorded frames per trajectory.
     pub rate_hz: f64,
     pub frames: usize,
+    /// Standard deviation (rad/s, at cruise speed; scaled down with the speed, so a robot at
+    /// rest is not turned) of a disturbance added to the pursuit's turn rate: an
+    /// Ornstein–Uhlenbeck process with correlation time [`STEER_NOISE_TAU_S`]. Why: a clean
+    /// pursuit records only the centre line, and a model trained on it has never seen the
+    /// small drifts a deployed robot makes, nor the expert's way back from them, all along the
+    /// route (DART, Laskey et al., 2017). The recorded poses are the disturbed ones, so the
+    /// labels after a drift are the pursuit's correction. 0 (the presets) draws nothing, so
+    /// the recordings are the same as without it.
+    pub steer_noise: f64,
 }
+
+/// Correlation time (s) of [`DriveParams::steer_noise`]: drifts of about a second, the time a
+/// deployed robot's heading error takes to build up.
+pub const STEER_NOISE_TAU_S: f64 = 1.0;
 
 impl DriveParams {
     pub fn validate(&self) -> anyhow::Result<()> {
@@ -65,6 +78,10 @@ impl DriveParams {
             "drive: rate_hz must be in (0, 1000]"
         );
         anyhow::ensure!(self.frames >= 2, "drive: need at least 2 frames");
+        anyhow::ensure!(
+            self.steer_noise >= 0.0 && self.steer_noise.is_finite(),
+            "drive: steer_noise must be finite and ≥ 0"
+        );
         Ok(())
     }
 }
@@ -358,6 +375,10 @@ impl<'p> Recorder<'p> {
         let mut cruise =
             params.speed * rng.uniform(1.0 - params.speed_jitter, 1.0 + params.speed_jitter);
         let mut turning_in_place = false;
+        // The steering disturbance (rad/s): its decay and innovation per simulation step.
+        let mut noise = 0.0;
+        let decay = (-dt / STEER_NOISE_TAU_S).exp();
+        let innovation = params.steer_noise * (1.0 - decay * decay).sqrt();
         loop {
             // Closest path point, searched forward only (the path does not revisit itself).
             let d2 = |k: usize| (path[k].0 - pose.x).powi(2) + (path[k].1 - pose.y).powi(2);
@@ -396,10 +417,14 @@ impl<'p> Recorder<'p> {
                 .min((params.yaw_rate / kappa.abs().max(1e-9)).max(0.0))
                 .min((2.0 * params.accel * remaining).sqrt());
             *v += (v_target - *v).clamp(-params.accel * dt, params.accel * dt);
+            if params.steer_noise > 0.0 {
+                noise = decay * noise + innovation * rng.normal();
+            }
             let omega = if turning_in_place && *v < 0.05 {
                 params.yaw_rate * alpha.signum()
             } else {
-                (*v * kappa).clamp(-params.yaw_rate, params.yaw_rate)
+                (*v * kappa + noise * (*v / params.speed).min(1.0))
+                    .clamp(-params.yaw_rate, params.yaw_rate)
             };
             // Exact unicycle integration over dt (arc of constant v, ω).
             let yaw1 = pose.yaw + omega * dt;
@@ -723,6 +748,7 @@ mod tests {
             margin: 0.15,
             rate_hz: 4.0,
             frames: 120,
+            steer_noise: 0.0,
         };
         let planner = Planner::new(&world, p.radius + p.margin).unwrap();
         let a = drive(&planner, &p, &mut SplitMix64::new(5)).unwrap();
@@ -775,5 +801,59 @@ mod tests {
         // The starts are off the route by decimetres, not all at the same distance.
         let max = starts.iter().cloned().fold(0.0, f64::max);
         assert!(max > 0.15, "starts {starts:?}");
+    }
+
+    #[test]
+    fn steering_disturbance_keeps_drives_clear_and_drifting() {
+        use crate::sim::{Scenario, ScenarioKind};
+        let sc = Scenario::new(ScenarioKind::Rooms, 3).unwrap();
+        let route: Vec<(f64, f64)> = sc.recording.iter().map(|p| (p.x, p.y)).collect();
+        let off = |q: &Pose| {
+            route
+                .iter()
+                .map(|r| ((r.0 - q.x).powi(2) + (r.1 - q.y).powi(2)).sqrt())
+                .fold(f64::INFINITY, f64::min)
+        };
+        let noisy = DriveParams {
+            steer_noise: 0.3,
+            ..sc.drive.clone()
+        };
+        let recover = |p: &DriveParams, seed: u64| {
+            drive_recovery(
+                &sc.world,
+                p,
+                &sc.recording,
+                (0.35, 0.6),
+                160,
+                &mut SplitMix64::new(seed),
+            )
+            .unwrap()
+        };
+        let (mut clean_tail, mut noisy_tail) = (Vec::new(), Vec::new());
+        for seed in 0..4 {
+            let a = recover(&noisy, seed);
+            assert_eq!(a, recover(&noisy, seed), "seeded");
+            for q in &a {
+                assert!(sc.world.clearance(q.x, q.y, 1.0) >= sc.drive.radius);
+            }
+            let b = recover(&sc.drive, seed);
+            clean_tail.extend(b[b.len() / 2..].iter().map(off));
+            noisy_tail.extend(a[a.len() / 2..].iter().map(off));
+        }
+        // Back on the route, the clean pursuit stays near its centre line (cutting corners by
+        // centimetres); the disturbed one keeps drifting off it by decimetres and coming back.
+        let mean = |v: &[f64]| v.iter().sum::<f64>() / v.len() as f64;
+        let (c, n) = (mean(&clean_tail), mean(&noisy_tail));
+        assert!(c < 0.1, "clean pursuit {c:.3} m off the route");
+        assert!(
+            n > 2.0 * c && n < 0.5,
+            "disturbed pursuit {n:.3} m off the route, clean {c:.3}"
+        );
+        let bad = DriveParams {
+            steer_noise: -1.0,
+            ..sc.drive.clone()
+        };
+        let err = bad.validate().unwrap_err().to_string();
+        assert!(err.contains("steer_noise"), "{err}");
     }
 }

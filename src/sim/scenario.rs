@@ -124,6 +124,7 @@ impl Default for ScenarioConfig {
                 margin: 0.15,
                 rate_hz: 4.0,
                 frames: 2,
+                steer_noise: 0.0,
             },
             loop_laps: 5,
             door_trigger_m: 1.5,

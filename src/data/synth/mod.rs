@@ -89,6 +89,10 @@ pub struct SynthArgs {
     /// Horizontal field of view in degrees (overrides the preset's camera).
     #[arg(long)]
     pub hfov_deg: Option<f64>,
+    /// Steering disturbance (rad/s) of the route worlds' drives (`DriveParams::steer_noise`);
+    /// default: the preset's (none).
+    #[arg(long)]
+    pub steer_noise: Option<f64>,
     #[arg(long, default_value_t = 90)]
     pub jpeg_quality: u8,
     /// Replace existing synthetic dataset folders, their splits and `data_config.toml`.
@@ -109,6 +113,7 @@ impl SynthArgs {
             width: None,
             height: None,
             hfov_deg: None,
+            steer_noise: None,
             jpeg_quality: 90,
             overwrite: false,
         }
@@ -226,6 +231,7 @@ pub fn preset_specs(preset: Preset) -> (Vec<DatasetSpec>, Camera) {
         margin: 0.15,
         rate_hz: 4.0,
         frames,
+        steer_noise: 0.0,
     };
     let mid = DriveParams {
         speed: 1.85,
@@ -240,6 +246,7 @@ pub fn preset_specs(preset: Preset) -> (Vec<DatasetSpec>, Camera) {
         margin: 0.2,
         rate_hz: 6.0,
         frames,
+        steer_noise: 0.0,
     };
     let fast = DriveParams {
         speed: 4.4,
@@ -254,6 +261,7 @@ pub fn preset_specs(preset: Preset) -> (Vec<DatasetSpec>, Camera) {
         margin: 0.6,
         rate_hz: 4.0,
         frames,
+        steer_noise: 0.0,
     };
     let big_indoor = WorldParams {
         nx: 60,
@@ -326,6 +334,7 @@ fn sim_specs(rooms_worlds: usize) -> (Vec<DatasetSpec>, Camera) {
         margin: robot.margin,
         rate_hz: 8.0,
         frames: 400,
+        steer_noise: 0.0,
     };
     let spec = |name: &str, worlds: Worlds, drive: DriveParams, trajectories: usize| DatasetSpec {
         name: name.into(),
@@ -410,8 +419,13 @@ impl Place {
         match spec.worlds {
             Worlds::Generated(_) => Ok(Self::Generated(World::generate(&spec.world, ws)?)),
             Worlds::Routes(_) | Worlds::RoutesOf(..) => {
+                // The route itself is the clean recording (the map a user drives); only the
+                // dataset's recovery drives carry the steering disturbance.
                 let cfg = ScenarioConfig {
-                    drive: spec.drive.clone(),
+                    drive: DriveParams {
+                        steer_noise: 0.0,
+                        ..spec.drive.clone()
+                    },
                     loop_laps: 1,
                     ..ScenarioConfig::default()
                 };
@@ -560,6 +574,13 @@ fn resolve_args(args: &SynthArgs) -> anyhow::Result<(Vec<DatasetSpec>, Camera)> 
                 Worlds::Routes(_) => Worlds::Routes(n),
                 Worlds::RoutesOf(kind, _) => Worlds::RoutesOf(kind, n),
             };
+        }
+    }
+    if let Some(n) = args.steer_noise {
+        for s in &mut specs {
+            if !matches!(s.worlds, Worlds::Generated(_)) {
+                s.drive.steer_noise = n;
+            }
         }
     }
     cam.width = args.width.unwrap_or(cam.width);
