@@ -110,3 +110,34 @@ fn a_root_records_its_camera_and_refuses_another_field_of_view() {
     assert!(check_camera(&plain, Some(120.0)).is_err());
     check_camera(dir.path(), Some(120.0)).unwrap();
 }
+
+/// A root records its drives' steering disturbance; a config asking for another is refused
+/// by name, and an undisturbed root (or one written before the record) passes with none.
+#[test]
+fn a_root_records_its_steering_disturbance_and_refuses_another() {
+    use vista::data::synth::{check_drives, run, Preset, SynthArgs, DRIVES_FILE};
+    let dir = tempfile::tempdir().unwrap();
+    let root = dir.path().join("noisy");
+    let mut args = SynthArgs::new(&root, Preset::Sim);
+    args.worlds = Some(1);
+    args.trajectories = Some(2);
+    args.frames = Some(40);
+    args.steer_noise = Some(0.3);
+    run(&args).unwrap();
+    let text = std::fs::read_to_string(root.join(DRIVES_FILE)).unwrap();
+    assert!(text.contains("steer_noise = 0.3"), "{text}");
+    check_drives(&root, Some(0.3)).unwrap();
+    let e = format!("{:#}", check_drives(&root, None).unwrap_err());
+    assert!(
+        e.contains(DRIVES_FILE) && e.contains("data.synth_steer_noise") && e.contains("0.3"),
+        "{e}"
+    );
+    let plain = dir.path().join("plain");
+    run(&SynthArgs::new(&plain, Preset::Tiny)).unwrap();
+    check_drives(&plain, None).unwrap();
+    check_drives(&plain, Some(0.0)).unwrap();
+    assert!(check_drives(&plain, Some(0.3)).is_err());
+    check_drives(dir.path(), None).unwrap();
+    let e = format!("{:#}", check_drives(dir.path(), Some(0.3)).unwrap_err());
+    assert!(e.contains("data.synth_steer_noise"), "{e}");
+}

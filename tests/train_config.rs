@@ -112,6 +112,19 @@ fn a_goal_weight_needs_the_goal_head_and_is_rejected_by_name_when_bad() {
 }
 
 #[test]
+fn a_synthetic_steering_disturbance_outside_0_to_2_is_rejected_by_name() {
+    for text in [
+        "[data]\nsynth_steer_noise = -0.1\n",
+        "[data]\nsynth_steer_noise = 3.0\n",
+        "[data]\nsynth_steer_noise = nan\n",
+    ] {
+        assert_refused(text, "data.synth_steer_noise");
+    }
+    let c = parse("[data]\nsynth_steer_noise = 0.3\n");
+    assert_eq!(c.data.synth_steer_noise, Some(0.3));
+}
+
+#[test]
 fn a_synthetic_field_of_view_outside_5_to_170_degrees_is_rejected_by_name() {
     for text in [
         "[data]\nsynth_hfov_deg = 180.0\n",

@@ -101,12 +101,14 @@ fn run(args: Args) -> anyhow::Result<()> {
             .map_err(|e| anyhow::anyhow!("data.synth_preset: {e}"))?;
         let report = vista::data::synth::run(&vista::data::synth::SynthArgs {
             hfov_deg: cfg.data.synth_hfov_deg,
+            steer_noise: cfg.data.synth_steer_noise,
             ..vista::data::synth::SynthArgs::new(&root, preset)
         })?;
         println!("{report}");
     }
     // Any root that records its camera, however it was generated.
     vista::data::synth::check_camera(&root, cfg.data.synth_hfov_deg)?;
+    vista::data::synth::check_drives(&root, cfg.data.synth_steer_noise)?;
     let data = DataConfig::from_file(&data_path)?;
     let (index, problems) = SampleIndex::build(&root, &data, &cfg.data.sample, Split::Train)?;
     for p in &problems {

@@ -49,6 +49,11 @@ pub struct DataSection {
     /// (90°). It is part of the training config saved in every checkpoint, which is how
     /// `vista-sim` renders the camera the model was trained on.
     pub synth_hfov_deg: Option<f64>,
+    /// The steering disturbance (rad/s) of the synthetic route worlds' recovery drives
+    /// (`sim::drive::DriveParams::steer_noise`, `vista-data synth --steer-noise`); `None` is
+    /// the preset's (none). A root records it (`drives.toml`) and a config asking for another
+    /// is refused, as with the camera.
+    pub synth_steer_noise: Option<f64>,
     pub sample: SampleConfig,
     pub loader: LoaderConfig,
 }
@@ -141,6 +146,7 @@ impl Default for DataSection {
             config: None,
             synth_preset: None,
             synth_hfov_deg: None,
+            synth_steer_noise: None,
             sample: SampleConfig::default(),
             loader: LoaderConfig::default(),
         }
@@ -211,6 +217,13 @@ impl TrainConfig {
             if !(h.is_finite() && (5.0..170.0).contains(&h)) {
                 return Err(format!(
                     "data.synth_hfov_deg must be in [5, 170) degrees, got {h}"
+                ));
+            }
+        }
+        if let Some(n) = self.data.synth_steer_noise {
+            if !(n.is_finite() && (0.0..=2.0).contains(&n)) {
+                return Err(format!(
+                    "data.synth_steer_noise must be in [0, 2] rad/s, got {n}"
                 ));
             }
         }

@@ -614,6 +614,60 @@ fn write_camera(root: &Path, cam: &Camera) -> anyhow::Result<()> {
     std::fs::write(&path, text).with_context(|| format!("writing {}", path.display()))
 }
 
+/// The file in a synthetic data root that records how its route worlds were driven.
+pub const DRIVES_FILE: &str = "drives.toml";
+
+/// The steering disturbance of the route worlds' drives (one value: the CLI sets them all).
+fn root_steer_noise(specs: &[DatasetSpec]) -> f64 {
+    specs
+        .iter()
+        .filter(|s| !matches!(s.worlds, Worlds::Generated(_)))
+        .map(|s| s.drive.steer_noise)
+        .fold(0.0, f64::max)
+}
+
+fn write_drives(root: &Path, specs: &[DatasetSpec]) -> anyhow::Result<()> {
+    let path = root.join(DRIVES_FILE);
+    let text = format!(
+        "# Written by `vista-data synth`: how the route worlds' recovery drives were driven.\n\
+         steer_noise = {:?}\n",
+        root_steer_noise(specs)
+    );
+    std::fs::write(&path, text).with_context(|| format!("writing {}", path.display()))
+}
+
+/// Refuses a data root whose recovery drives carry another steering disturbance than
+/// `steer_noise` (a config's `data.synth_steer_noise`; `None` is the presets' 0), so a config
+/// never trains on drives it does not describe. A root without [`DRIVES_FILE`] (written before
+/// it existed, or not synthetic) counts as undisturbed.
+pub fn check_drives(root: &Path, steer_noise: Option<f64>) -> anyhow::Result<()> {
+    let path = root.join(DRIVES_FILE);
+    let recorded = match std::fs::read_to_string(&path) {
+        Ok(text) => {
+            let table: toml::Table =
+                toml::from_str(&text).with_context(|| format!("parsing {}", path.display()))?;
+            table
+                .get("steer_noise")
+                .and_then(|v| v.as_float().or_else(|| v.as_integer().map(|i| i as f64)))
+                .with_context(|| format!("{}: no number steer_noise", path.display()))?
+        }
+        Err(e) if e.kind() == std::io::ErrorKind::NotFound => 0.0,
+        Err(e) => return Err(e).with_context(|| format!("reading {}", path.display())),
+    };
+    let wanted = steer_noise.unwrap_or(0.0);
+    anyhow::ensure!(
+        (recorded - wanted).abs() < 1e-9,
+        "{} holds drives with steer_noise {recorded} rad/s, but data.synth_steer_noise asks for \
+         {wanted}: generate the data into another data.root",
+        if recorded == 0.0 && !path.exists() {
+            root.display().to_string()
+        } else {
+            path.display().to_string()
+        }
+    );
+    Ok(())
+}
+
 /// Refuses a synthetic data root whose frames were rendered with another field of view than
 /// `hfov_deg` (a config's `data.synth_hfov_deg`; `None` is the presets' 90°), so a config
 /// that changes the camera never trains on an older root's frames. A root without
@@ -747,6 +801,7 @@ pub fn run(args: &SynthArgs) -> anyhow::Result<SynthReport> {
     }
     write::write_data_config(&args.out, &configs)?;
     write_camera(&args.out, &cam)?;
+    write_drives(&args.out, &specs)?;
     Ok(SynthReport {
         root: args.out.clone(),
         frames: datasets.iter().map(|d| d.frames).sum(),
