@@ -44,7 +44,7 @@ pub struct DriveParams {
     /// small drifts a deployed robot makes, nor the expert's way back from them, all along the
     /// route (DART, Laskey et al., 2017). The recorded poses are the disturbed ones, so the
     /// labels after a drift are the pursuit's correction. 0 (the presets) draws nothing, so
-    /// the recordings are the same as without it.
+    /// their drives are the same as before this option existed.
     pub steer_noise: f64,
 }
 

@@ -89,8 +89,8 @@ pub struct SynthArgs {
     /// Horizontal field of view in degrees (overrides the preset's camera).
     #[arg(long)]
     pub hfov_deg: Option<f64>,
-    /// Steering disturbance (rad/s) of the route worlds' drives (`DriveParams::steer_noise`);
-    /// default: the preset's (none).
+    /// Steering disturbance (rad/s) of the route worlds' recovery drives
+    /// (`DriveParams::steer_noise`; the routes stay clean); default: the preset's (none).
     #[arg(long)]
     pub steer_noise: Option<f64>,
     #[arg(long, default_value_t = 90)]
