@@ -762,17 +762,19 @@ mod tests {
         assert!(m > 0.05 && m < 0.2, "mean step {m}");
     }
 
+    /// Metres from (x, y) to the nearest recorded pose of `route`.
+    fn off_route(route: &[Pose], x: f64, y: f64) -> f64 {
+        route
+            .iter()
+            .map(|r| ((r.x - x).powi(2) + (r.y - y).powi(2)).sqrt())
+            .fold(f64::INFINITY, f64::min)
+    }
+
     #[test]
     fn recovery_drives_return_to_the_route() {
         use crate::sim::{Scenario, ScenarioKind};
         let sc = Scenario::new(ScenarioKind::SharpTurn, 3).unwrap();
-        let route: Vec<(f64, f64)> = sc.recording.iter().map(|p| (p.x, p.y)).collect();
-        let off = |x: f64, y: f64| {
-            route
-                .iter()
-                .map(|r| ((r.0 - x).powi(2) + (r.1 - y).powi(2)).sqrt())
-                .fold(f64::INFINITY, f64::min)
-        };
+        let off = |x: f64, y: f64| off_route(&sc.recording, x, y);
         let mut starts = Vec::new();
         for seed in 0..6 {
             let mut rng = SplitMix64::new(seed);
@@ -807,13 +809,7 @@ mod tests {
     fn steering_disturbance_keeps_drives_clear_and_drifting() {
         use crate::sim::{Scenario, ScenarioKind};
         let sc = Scenario::new(ScenarioKind::Rooms, 3).unwrap();
-        let route: Vec<(f64, f64)> = sc.recording.iter().map(|p| (p.x, p.y)).collect();
-        let off = |q: &Pose| {
-            route
-                .iter()
-                .map(|r| ((r.0 - q.x).powi(2) + (r.1 - q.y).powi(2)).sqrt())
-                .fold(f64::INFINITY, f64::min)
-        };
+        let off = |q: &Pose| off_route(&sc.recording, q.x, q.y);
         let noisy = DriveParams {
             steer_noise: 0.3,
             ..sc.drive.clone()

@@ -181,6 +181,12 @@ impl DatasetSpec {
         }
     }
 
+    /// Whether the dataset drives scenario routes (with recovery drives), not generated
+    /// buildings.
+    fn is_route(&self) -> bool {
+        !matches!(self.worlds, Worlds::Generated(_))
+    }
+
     fn world_count(&self) -> usize {
         match self.worlds {
             Worlds::Generated(n) | Worlds::Routes(n) | Worlds::RoutesOf(_, n) => n.max(1),
@@ -194,7 +200,7 @@ pub fn route_worlds(preset: Preset, seed: u64) -> Vec<(ScenarioKind, u64)> {
     let (specs, _) = preset_specs(preset);
     specs
         .iter()
-        .filter(|s| !matches!(s.worlds, Worlds::Generated(_)))
+        .filter(|s| s.is_route())
         .flat_map(|s| {
             (0..s.world_count()).map(move |w| (s.route_kind(w), s.world_seed_of(seed, w)))
         })
@@ -577,10 +583,8 @@ fn resolve_args(args: &SynthArgs) -> anyhow::Result<(Vec<DatasetSpec>, Camera)> 
         }
     }
     if let Some(n) = args.steer_noise {
-        for s in &mut specs {
-            if !matches!(s.worlds, Worlds::Generated(_)) {
-                s.drive.steer_noise = n;
-            }
+        for s in specs.iter_mut().filter(|s| s.is_route()) {
+            s.drive.steer_noise = n;
         }
     }
     cam.width = args.width.unwrap_or(cam.width);
@@ -621,7 +625,7 @@ pub const DRIVES_FILE: &str = "drives.toml";
 fn root_steer_noise(specs: &[DatasetSpec]) -> f64 {
     specs
         .iter()
-        .filter(|s| !matches!(s.worlds, Worlds::Generated(_)))
+        .filter(|s| s.is_route())
         .map(|s| s.drive.steer_noise)
         .fold(0.0, f64::max)
 }
@@ -642,30 +646,35 @@ fn write_drives(root: &Path, specs: &[DatasetSpec]) -> anyhow::Result<()> {
 /// it existed, or not synthetic) counts as undisturbed.
 pub fn check_drives(root: &Path, steer_noise: Option<f64>) -> anyhow::Result<()> {
     let path = root.join(DRIVES_FILE);
-    let recorded = match std::fs::read_to_string(&path) {
-        Ok(text) => {
-            let table: toml::Table =
-                toml::from_str(&text).with_context(|| format!("parsing {}", path.display()))?;
-            table
-                .get("steer_noise")
-                .and_then(|v| v.as_float().or_else(|| v.as_integer().map(|i| i as f64)))
-                .with_context(|| format!("{}: no number steer_noise", path.display()))?
-        }
-        Err(e) if e.kind() == std::io::ErrorKind::NotFound => 0.0,
-        Err(e) => return Err(e).with_context(|| format!("reading {}", path.display())),
+    let (recorded, source) = match recorded_number(&path, "steer_noise")? {
+        Some(v) => (v, path.as_path()),
+        None => (0.0, root),
     };
     let wanted = steer_noise.unwrap_or(0.0);
     anyhow::ensure!(
         (recorded - wanted).abs() < 1e-9,
         "{} holds drives with steer_noise {recorded} rad/s, but data.synth_steer_noise asks for \
          {wanted}: generate the data into another data.root",
-        if recorded == 0.0 && !path.exists() {
-            root.display().to_string()
-        } else {
-            path.display().to_string()
-        }
+        source.display()
     );
     Ok(())
+}
+
+/// The number `key` of a root's TOML record at `path` (an integer counts), or `None` when the
+/// root has no such file.
+fn recorded_number(path: &Path, key: &str) -> anyhow::Result<Option<f64>> {
+    let text = match std::fs::read_to_string(path) {
+        Ok(t) => t,
+        Err(e) if e.kind() == std::io::ErrorKind::NotFound => return Ok(None),
+        Err(e) => return Err(e).with_context(|| format!("reading {}", path.display())),
+    };
+    let table: toml::Table =
+        toml::from_str(&text).with_context(|| format!("parsing {}", path.display()))?;
+    table
+        .get(key)
+        .and_then(|v| v.as_float().or_else(|| v.as_integer().map(|i| i as f64)))
+        .with_context(|| format!("{}: no number {key}", path.display()))
+        .map(Some)
 }
 
 /// Refuses a synthetic data root whose frames were rendered with another field of view than
@@ -674,17 +683,9 @@ pub fn check_drives(root: &Path, steer_noise: Option<f64>) -> anyhow::Result<()>
 /// [`CAMERA_FILE`] (written before it existed, or not synthetic) is not checked.
 pub fn check_camera(root: &Path, hfov_deg: Option<f64>) -> anyhow::Result<()> {
     let path = root.join(CAMERA_FILE);
-    let text = match std::fs::read_to_string(&path) {
-        Ok(t) => t,
-        Err(e) if e.kind() == std::io::ErrorKind::NotFound => return Ok(()),
-        Err(e) => return Err(e).with_context(|| format!("reading {}", path.display())),
+    let Some(recorded) = recorded_number(&path, "hfov_deg")? else {
+        return Ok(());
     };
-    let table: toml::Table =
-        toml::from_str(&text).with_context(|| format!("parsing {}", path.display()))?;
-    let recorded = table
-        .get("hfov_deg")
-        .and_then(|v| v.as_float().or_else(|| v.as_integer().map(|i| i as f64)))
-        .with_context(|| format!("{}: no number hfov_deg", path.display()))?;
     let wanted = hfov_deg.unwrap_or(crate::sim::DEFAULT_HFOV_DEG);
     anyhow::ensure!(
         (recorded - wanted).abs() < 1e-6,
