@@ -115,9 +115,8 @@ fn the_trained_vista_takes_the_sharp_turn_with_an_int8_decoder() {
 }
 
 /// The two sim configs differ only in the history, and each committed checkpoint was trained
-/// by its config: the TOML recorded in the file differs from it only in the run's name, its
-/// thread count (which `train.shards` keeps from changing the weights) and, for VISTA, the
-/// `data.synth_steer_noise` key, which did not exist when it was trained on the same root.
+/// by its config: the TOML recorded in the file differs from it only in the run's name and its
+/// thread count (which `train.shards` keeps from changing the weights).
 #[test]
 fn the_committed_checkpoints_were_trained_by_the_sim_configs() {
     use vista::train::config::{diff_fields, TrainConfig};
@@ -135,16 +134,9 @@ fn the_committed_checkpoints_were_trained_by_the_sim_configs() {
         ["model.use_action_history", "run_name"]
     );
     assert!(vista.model.pixel_scan && vista.model.dropout > 0.0);
-    assert_eq!(vista.data.synth_steer_noise, Some(0.3));
+    assert_eq!(vista.data.synth_steer_noise, Some(1.0));
 
-    for (name, cfg, allowed) in [
-        (
-            "sim_vista",
-            &vista,
-            &["data.synth_steer_noise", "run_name", "train.threads"][..],
-        ),
-        ("sim_no_ah", &no_ah, &["run_name", "train.threads"][..]),
-    ] {
+    for (name, cfg) in [("sim_vista", &vista), ("sim_no_ah", &no_ah)] {
         let (_, model_cfg, meta) =
             Vista::from_safetensors_with_meta(&checkpoint(name), &Device::flex()).unwrap();
         assert_eq!(model_cfg, cfg.model, "{name}: the model config");
@@ -152,7 +144,8 @@ fn the_committed_checkpoints_were_trained_by_the_sim_configs() {
             toml::from_str(&meta[vista::train::checkpoint::META_TRAIN_CONFIG]).unwrap();
         let diff = fields(cfg, &recorded);
         assert!(
-            diff.iter().all(|f| allowed.contains(&f.as_str())),
+            diff.iter()
+                .all(|f| ["run_name", "train.threads"].contains(&f.as_str())),
             "{name}: {diff:?}"
         );
         assert!(diff.contains(&"run_name".to_string()));
